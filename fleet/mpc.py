@@ -1,0 +1,310 @@
+"""A generic condensed linear time-varying MPC solved by OSQP (paper eq. 22-41, NOTES.md).
+
+Model over the prediction horizon i = 0 .. Np-1 (time-varying; the paper's printed form is the
+special case A_i = A_k, B_i = B_k, c_i = 0):
+
+    xi(i+1) = A_i xi(i) + B_i u~(i) + c_i
+    u~(i)   = u~(k-1) + sum_{l <= min(i, Nc-1)} du(l)            (augmented state, eq. 22-24)
+
+Decision variables z = [du(0) .. du(Nc-1), eps]. Cost (eq. 33):
+
+    J = sum_{i=1..Np} xi(i)' Q xi(i) + sum_l du(l)' R du(l) + rho_eps eps^2
+
+Constraints: |du| <= du_max; u_lo <= u~(i) <= u_hi for i < Nc (the input box relative to the
+reference, eq. 38); soft output bounds y_lo - eps <= xi(i)_o <= y_hi + eps on chosen outputs o;
+eps >= 0. With dU = 0 feasible (the caller re-expresses u~(k-1) inside the box, NOTES.md), the
+QP is always feasible.
+
+Condensing: Y = Theta dU + f. Instead of matrix powers, the stacked prediction is the solution
+of the block lower-bidiagonal system x(i+1) - A_i x(i) = B_i u~(i) + c_i, solved for all the
+columns of Theta at once by one banded triangular substitution (LAPACK dtbtrs, bandwidth
+2 nx - 1); exact for time-varying A_i and O(Np nx^2 Nc nu).
+
+The OSQP problem is set up once with its full sparsity pattern (structural zeros of the causal
+Theta left out, everything that may become nonzero kept); every step only updates values and
+solves warm (STYLE.md 2).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+from scipy.linalg.lapack import dtbtrs as _dtbtrs
+
+from fleet.errors import ConfigError
+
+_SOLVED = osqp.SolverStatus.OSQP_SOLVED
+_INF = 1e30  # OSQP_INFTY: bounds beyond it are infinite to OSQP
+
+
+@dataclass(frozen=True)
+class MpcSettings:
+    """Sizes, weights and solver settings of one MPC (no limits: those come per step)."""
+
+    nx: int
+    nu: int
+    horizon: int  # Np
+    control_horizon: int  # Nc
+    q: tuple[float, ...]  # per predicted step, length nx
+    r: tuple[float, ...]  # per move, length nu
+    slack_weight: float  # rho_eps
+    du_max: tuple[float, ...]  # |du| per period, length nu
+    soft_lower: tuple[int, ...] = ()  # outputs with a soft lower bound (eq. 38)
+    soft_upper: tuple[int, ...] = ()  # outputs with a soft upper bound
+    eps_abs: float = 1e-6
+    eps_rel: float = 1e-6
+    max_iter: int = 4000
+    polish: bool = False
+    check_termination: int = 5  # iterations between convergence checks (OSQP default 25)
+
+    def __post_init__(self) -> None:
+        if not (1 <= self.control_horizon <= self.horizon):
+            raise ConfigError(
+                f"mpc.control_horizon: expected 1 <= Nc <= Np = {self.horizon}, got {self.control_horizon}"
+            )
+        if len(self.q) != self.nx or len(self.r) != self.nu or len(self.du_max) != self.nu:
+            raise ConfigError("mpc: q, r, du_max have the wrong lengths")
+        if min(self.q) < 0 or min(self.r) <= 0 or self.slack_weight <= 0:
+            raise ConfigError("mpc: expected q >= 0, r > 0, slack_weight > 0")
+        if min(self.du_max) <= 0:
+            raise ConfigError("mpc: expected du_max > 0")
+        for o in self.soft_lower + self.soft_upper:
+            if not 0 <= o < self.nx:
+                raise ConfigError(f"mpc: soft bound on output {o} outside 0..{self.nx - 1}")
+
+
+@dataclass(frozen=True, slots=True)
+class MpcResult:
+    """One solve, as data: the caller decides what to do when ok is False."""
+
+    ok: bool
+    status: str
+    iterations: int
+    solve_time_s: float  # OSQP's own solve time
+    du: np.ndarray  # (Nc, nu) optimal increments (zeros when not ok)
+    slack: float
+    u_tilde: np.ndarray = field(repr=False)  # (Np, nu) u~(k .. k+Np-1) implied by du
+    predicted: np.ndarray = field(repr=False)  # (Np, nx) predicted xi(k+1 .. k+Np), linear model
+
+
+class CondensedLtvMpc:
+    """Condensed LTV-MPC over OSQP, built once, updated and warm-started every step."""
+
+    def __init__(self, settings: MpcSettings) -> None:
+        s = self.settings = settings
+        nx, nu, Np, Nc = s.nx, s.nu, s.horizon, s.control_horizon
+        self._nd = nd = nu * Nc  # number of move variables
+        self._nz = nd + 1  # plus the slack
+        # move l acts on u~(i) for every i >= l (held after Nc): mask[i, l*nu + j] = (l <= i)
+        steps = np.arange(Np)[:, None]
+        moves = np.repeat(np.arange(Nc), nu)[None, :]
+        self._move_mask = (moves <= steps).astype(float)  # (Np, nd)
+        self._mask3 = self._move_mask[:, None, :]  # (Np, 1, nd)
+        self._sel = np.tile(np.arange(nu), Nc)  # column j of move l is input j
+        self._qbar = np.tile(np.asarray(s.q, dtype=float), Np)  # diag of Q over the horizon
+        self._rbar = np.tile(np.asarray(s.r, dtype=float), Nc)
+        # per-step affine maps E_i: columns [:nd] the moves, column nd the constant
+        self._E = np.zeros((Np, nx, nd + 1))
+        # banded storage of the unit lower block-bidiagonal matrix: ab[d, j] = L[j + d, j]
+        self._ab = np.zeros((2 * nx, Np * nx), order="F")
+        self._ab[0, :] = 1.0
+        i, r, cc = np.meshgrid(np.arange(1, Np), np.arange(nx), np.arange(nx), indexing="ij")
+        self._ab_rows = (nx + r - cc).ravel()  # d = (nx i + r) - (nx (i-1) + c)
+        self._ab_cols = (nx * (i - 1) + cc).ravel()
+
+        # constraint rows: du box | cumulative input box | soft lower | soft lower-of-upper | eps
+        self._n_low = len(s.soft_lower) * Np
+        self._n_up = len(s.soft_upper) * Np
+        m = 2 * nd + self._n_low + self._n_up + 1
+        self._m = m
+        A = np.zeros((m, self._nz))
+        pattern = np.zeros((m, self._nz), dtype=bool)
+        A[:nd, :nd] = np.eye(nd)
+        pattern[:nd, :nd] = np.eye(nd, dtype=bool)
+        cum = np.kron(np.tril(np.ones((Nc, Nc))), np.eye(nu))  # u~(i) - u~(k-1) = cum @ dU
+        A[nd : 2 * nd, :nd] = cum
+        pattern[nd : 2 * nd, :nd] = cum != 0
+        # Theta rows for output o at step i are causal: nonzero only where move l <= i
+        causal = self._move_mask != 0  # (Np, nd)
+        r0 = 2 * nd
+        for block, sign in ((s.soft_lower, 1.0), (s.soft_upper, -1.0)):
+            for _o in block:
+                pattern[r0 : r0 + Np, :nd] = causal
+                A[r0 : r0 + Np, nd] = sign  # +eps for lower bounds, -eps for upper bounds
+                pattern[r0 : r0 + Np, nd] = True
+                r0 += Np
+        A[m - 1, nd] = 1.0  # eps >= 0
+        pattern[m - 1, nd] = True
+        self._A_dense = A
+        self._A_pattern = pattern
+        # CSC order is column-major: gather flat row-major indices in that order
+        cols, rows = np.nonzero(pattern.T)
+        self._A_gather = rows * self._nz + cols
+        # P: upper triangle of the move block (dense) and the slack's diagonal entry
+        p_pattern = np.zeros((self._nz, self._nz), dtype=bool)
+        p_pattern[:nd, :nd] = np.triu(np.ones((nd, nd), dtype=bool))
+        p_pattern[nd, nd] = True
+        pc, pr = np.nonzero(p_pattern.T)
+        self._P_gather = pr * self._nz + pc
+        self._P_pattern = p_pattern
+        self._H = np.zeros((self._nz, self._nz))
+        self._diag = np.diag_indices(nd)
+        self._H[nd, nd] = 2.0 * s.slack_weight
+        self._l = np.full(m, -np.inf)
+        self._u = np.full(m, np.inf)
+        du_max = np.tile(np.asarray(s.du_max, dtype=float), Nc)
+        self._l[:nd], self._u[:nd] = -du_max, du_max
+        self._l[m - 1] = 0.0
+        self._lo_cum = self._l[nd : 2 * nd].reshape(Nc, nu)  # views: u~ box per move
+        self._hi_cum = self._u[nd : 2 * nd].reshape(Nc, nu)
+        self._g = np.zeros(self._nz)
+        self._solver = osqp.OSQP()
+        self._solver.setup(
+            P=self._csc(self._H + 1.0 * p_pattern, p_pattern),  # nonzero placeholders keep the pattern
+            q=np.zeros(self._nz),
+            A=self._csc(A + 1.0 * pattern * (A == 0), pattern),
+            l=self._l,
+            u=self._u,
+            eps_abs=s.eps_abs,
+            eps_rel=s.eps_rel,
+            max_iter=s.max_iter,
+            polishing=s.polish,
+            check_termination=s.check_termination,
+            warm_starting=True,
+            verbose=False,
+        )
+        # the compiled solver behind osqp.OSQP: calling it directly saves ~40 us of wrapper
+        # work per step (argument re-checks, a namespace built per solve); public API otherwise
+        ext = getattr(self._solver, "_solver", None)
+        self._ext = ext if all(hasattr(ext, a) for a in ("update_data_vec", "update_data_mat", "solve", "info", "solution")) else None
+
+    def _osqp(
+        self, q: np.ndarray, lo: np.ndarray, hi: np.ndarray, Px: np.ndarray, Ax: np.ndarray | None
+    ) -> tuple[bool, str, int, float, np.ndarray]:
+        """Update the values (pattern fixed at setup), solve warm, return (ok, status, iter, t, x)."""
+        ext = self._ext
+        if ext is None:  # public API
+            kw = {"q": q, "l": lo, "u": hi, "Px": Px}
+            if Ax is not None:
+                kw["Ax"] = Ax
+            self._solver.update(**kw)
+            res = self._solver.solve(raise_error=False)
+            info, x = res.info, res.x
+        else:
+            ext.update_data_vec(q=q, l=np.maximum(lo, -_INF), u=np.minimum(hi, _INF))
+            ext.update_data_mat(P_x=Px, P_i=None, A_x=Ax, A_i=None)
+            ext.solve()
+            info, x = ext.info, ext.solution.x
+        return info.status_val == _SOLVED, info.status, int(info.iter), float(info.solve_time), x
+
+    @staticmethod
+    def _csc(values: np.ndarray, pattern: np.ndarray) -> sp.csc_matrix:
+        rows, cols = np.nonzero(pattern)
+        return sp.csc_matrix((values[rows, cols], (rows, cols)), shape=pattern.shape)
+
+    # ------------------------------------------------------------------ condensing
+    def condense(
+        self,
+        xi0: np.ndarray,
+        u_prev: np.ndarray,
+        A: np.ndarray,
+        B: np.ndarray,
+        c: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Theta (Np*nx, nu*Nc) and free response f (Np*nx,) with Y = Theta dU + f.
+
+        A: (nx, nx) frozen or (Np, nx, nx); B: (nx, nu) or (Np, nx, nu); c: None or (Np, nx).
+        """
+        s = self.settings
+        nx, nu, Np, Nc, nd = s.nx, s.nu, s.horizon, s.control_horizon, self._nd
+        A = np.broadcast_to(A, (Np, nx, nx))
+        B = np.broadcast_to(B, (Np, nx, nu))
+        E = self._E
+        # E_i = [B_i for every move l <= i (held after Nc) | B_i u~(k-1) + c_i]
+        np.multiply(B[:, :, self._sel], self._mask3, out=E[:, :, :nd])
+        const = B @ u_prev
+        if c is not None:
+            const = const + c
+        const[0] += A[0] @ xi0  # fold the initial state into the first map
+        E[:, :, nd] = const
+        # block lower-bidiagonal system: x(i+1) - A_i x(i) = E_i, solved by banded substitution
+        ab = self._ab
+        ab[self._ab_rows, self._ab_cols] = -A[1:].reshape(-1)
+        X, info = _dtbtrs(ab, E.reshape(Np * nx, nd + 1), uplo="L", diag="U")
+        if info != 0:  # unit diagonal: cannot be singular; a failure here is a bug
+            raise RuntimeError(f"dtbtrs failed with info={info}")
+        return X[:, :nd], X[:, nd]
+
+    # ------------------------------------------------------------------ solving
+    def solve(
+        self,
+        xi0: np.ndarray,
+        u_prev: np.ndarray,
+        A: np.ndarray,
+        B: np.ndarray,
+        u_lo: np.ndarray,
+        u_hi: np.ndarray,
+        c: np.ndarray | None = None,
+        y_lo: np.ndarray | None = None,
+        y_hi: np.ndarray | None = None,
+    ) -> MpcResult:
+        """One receding-horizon step.
+
+        u_lo/u_hi (nu,) bound u~ over the control horizon (u_min - u_r(k) .. u_max - u_r(k));
+        y_lo (Np, len(soft_lower)) and y_hi (Np, len(soft_upper)) are the soft output bounds.
+        """
+        s = self.settings
+        nx, nu, Np, Nc, nd = s.nx, s.nu, s.horizon, s.control_horizon, self._nd
+        theta, f = self.condense(xi0, u_prev, A, B, c)
+        # cost: J = (Theta dU + f)' Qbar (Theta dU + f) + dU' Rbar dU + rho eps^2
+        qt = self._qbar[:, None] * theta
+        H = self._H
+        H[:nd, :nd] = theta.T @ qt
+        H[:nd, :nd] *= 2.0
+        H[self._diag] += 2.0 * self._rbar
+        g = self._g
+        g[:nd] = qt.T @ f
+        g[:nd] *= 2.0
+        # bounds
+        lo, hi = self._l, self._u
+        self._lo_cum[:] = u_lo - u_prev
+        self._hi_cum[:] = u_hi - u_prev
+        Ad = self._A_dense
+        r0 = 2 * nd
+        f3 = f.reshape(Np, nx)
+        for j, o in enumerate(s.soft_lower):
+            Ad[r0 : r0 + Np, :nd] = theta[o::nx]
+            lo[r0 : r0 + Np] = (y_lo[:, j] if y_lo is not None else -np.inf) - f3[:, o]
+            r0 += Np
+        for j, o in enumerate(s.soft_upper):
+            Ad[r0 : r0 + Np, :nd] = theta[o::nx]
+            hi[r0 : r0 + Np] = (y_hi[:, j] if y_hi is not None else np.inf) - f3[:, o]
+            r0 += Np
+        Px = H.ravel()[self._P_gather]
+        Ax = Ad.ravel()[self._A_gather] if r0 > 2 * nd else None
+        ok, status, iters, t_solve, z = self._osqp(g, lo, hi, Px, Ax)
+        if ok:
+            du = z[:nd].reshape(Nc, nu)
+            slack = max(float(z[nd]), 0.0)
+            y = theta @ z[:nd] + f
+        else:
+            du = np.zeros((Nc, nu))
+            slack = math.nan
+            y = f
+        u_tilde = u_prev + np.cumsum(du, axis=0)
+        if Np > Nc:
+            u_tilde = np.vstack([u_tilde, np.repeat(u_tilde[-1:], Np - Nc, axis=0)])
+        return MpcResult(
+            ok=ok,
+            status=status,
+            iterations=iters,
+            solve_time_s=t_solve,
+            du=du,
+            slack=slack,
+            u_tilde=u_tilde,
+            predicted=y.reshape(Np, nx),
+        )

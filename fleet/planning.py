@@ -1,0 +1,73 @@
+"""Leader motion planning: a path spec and a speed spec become a sampled reference (eq. 42-51).
+
+The specs are the scenario's Structs (fleet.scenario); the same function turns a supervisor's
+plan message into the reference a leader tracks.
+"""
+
+from __future__ import annotations
+
+from fleet.paths import LinePath, Path, PolylinePath, QuinticLaneChange
+from fleet.reference import ReferenceTrajectory
+from fleet.scenario import (
+    LineSpec,
+    PathSpec,
+    PolylineSpec,
+    QuinticSpec,
+    SCurveSpec,
+    SpeedSpec,
+    TrapezoidSpec,
+)
+from fleet.speed import SCurve, SpeedProfile, Trapezoid
+
+
+def build_path(start: tuple[float, float, float], spec: PathSpec) -> Path:
+    """The leader's path from its start pose (x, y, heading)."""
+    x0, y0, th0 = start
+    match spec:
+        case LineSpec(goal=goal):
+            return LinePath(start=(x0, y0), goal=(float(goal[0]), float(goal[1])), heading_rad=th0)
+        case QuinticSpec():
+            return QuinticLaneChange(
+                start=(x0, y0),
+                heading_rad=th0,
+                change_length_m=spec.length_m,
+                offset_m=spec.offset_m,
+                lead_in_m=spec.lead_in_m,
+                lead_out_m=spec.lead_out_m,
+            )
+        case PolylineSpec():
+            pts = [(x0, y0)] + [(float(p[0]), float(p[1])) for p in spec.points]
+            return PolylinePath(points=pts, corner_radius_m=spec.corner_radius_m)
+    raise TypeError(f"unknown path spec {type(spec).__name__}")
+
+
+def build_profile(distance_m: float, spec: SpeedSpec) -> SpeedProfile:
+    """The speed profile that covers distance_m (eq. 44-51, or jerk-limited)."""
+    match spec:
+        case TrapezoidSpec():
+            return Trapezoid(
+                distance_m=distance_m,
+                cruise_mps=spec.cruise_mps,
+                accel_mps2=spec.accel_mps2,
+                decel_mps2=spec.decel_mps2,
+            )
+        case SCurveSpec():
+            return SCurve(
+                distance_m=distance_m,
+                cruise_mps=spec.cruise_mps,
+                accel_mps2=spec.accel_mps2,
+                jerk_mps3=spec.jerk_mps3,
+            )
+    raise TypeError(f"unknown speed spec {type(spec).__name__}")
+
+
+def plan_reference(
+    start: tuple[float, float, float],
+    path: PathSpec,
+    speed: SpeedSpec,
+    period_s: float,
+    start_s: float = 0.0,
+) -> ReferenceTrajectory:
+    """Path x speed profile, sampled at the control period."""
+    p = build_path(start, path)
+    return ReferenceTrajectory.plan(p, build_profile(p.length_m, speed), period_s, start_s=start_s)
