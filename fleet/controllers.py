@@ -51,8 +51,9 @@ class ControllerParams:
     slack_weight: float = 10.0
     linearization: Linearization = "trajectory"
     min_separation_m: float = 0.0  # follower only: soft lower bound on rho (eq. 38); 0 = off
-    eps_abs: float = 1e-6
-    eps_rel: float = 1e-6
+    terminal_weight: float = 1.0  # Q at the end of the horizon scaled by this (1 = the paper)
+    eps_abs: float = 1e-5
+    eps_rel: float = 1e-5
     max_iter: int = 4000
     polish: bool = False
 
@@ -69,6 +70,7 @@ class ControllerParams:
             # |du| <= a_max T (a choice: the paper gives no increment bounds)
             du_max=(lim.accel_mps2 * self.period_s, lim.alpha_radps2 * self.period_s),
             soft_lower=soft_lower,
+            terminal_weight=self.terminal_weight,
             eps_abs=self.eps_abs,
             eps_rel=self.eps_rel,
             max_iter=self.max_iter,
@@ -196,6 +198,8 @@ class FollowerController(_Base):
         u_prev = self._u_tilde_prev(u_applied, u_r)
         c = None
         if p.linearization == "trajectory":
+            if self._nominal is None:
+                return self._first_step(pose, parent_pose, v_l, w_l, xi0, u_r, u_prev)
             nom = self._shifted_nominal(u_r)
             A, B, c = self._along_nominal(pose, parent_pose, v_l, w_l, nom, xi0, u_r)
         else:
@@ -213,17 +217,44 @@ class FollowerController(_Base):
         )
         return self._finish(res, u_prev, u_r, xi0)
 
-    def _along_nominal(
-        self,
-        pose: tuple[float, float, float],
-        parent_pose: tuple[float, float, float],
-        v_l: float,
-        w_l: float,
-        nom: np.ndarray,
-        xi0: np.ndarray,
-        u_r: np.ndarray,
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """A_i, B_i, c_i along the nominal: parent holding (v_l, w_l), follower on nom."""
+    def _first_step(self, pose, parent_pose, v_l, w_l, xi0, u_r, u_prev) -> Command:
+        """No previous solution: one SQP iteration from each of a few constant-input guesses
+        (the reference input, full speed ahead and astern, turning either way), keeping the
+        one whose input sequence has the lowest cost on the nonlinear model. A single guess
+        gets caught in the local minimum it starts next to (e.g. looping forward round the
+        leader when reversing into the slot is twice as fast)."""
+        lim = self.params.limits
+        guesses = [u_r]
+        for v in (lim.v_min, lim.v_max):
+            for w in (0.0, lim.w_min, lim.w_max):
+                guesses.append(np.array([v, w]))
+        best: tuple[float, Command] | None = None
+        for g in guesses:
+            nom = np.broadcast_to(np.clip(g, self._lo, self._hi), (self.params.horizon, 2)).copy()
+            A, B, c = self._along_nominal(pose, parent_pose, v_l, w_l, nom, xi0, u_r)
+            res = self.mpc.solve(xi0, u_prev, A, B, self._lo - u_r, self._hi - u_r, c=c, y_lo=self._y_lo)
+            if not res.ok:
+                continue
+            useq = np.clip(u_r + res.u_tilde, self._lo, self._hi)
+            cost = self._true_cost(pose, parent_pose, v_l, w_l, useq, xi0, res)
+            if best is None or cost < best[0]:
+                self._nominal = None
+                best = (cost, self._finish(res, u_prev, u_r, xi0))
+                kept = self._nominal
+        if best is None:  # every guess failed: hold u~(k-1), as any failed solve does
+            res = self.mpc.solve(xi0, u_prev, np.eye(3), np.zeros((3, 2)), self._lo - u_r, self._hi - u_r)
+            return self._finish(res, u_prev, u_r, xi0)
+        self._nominal = kept
+        return best[1]
+
+    def _true_cost(self, pose, parent_pose, v_l, w_l, useq, xi0, res) -> float:
+        xi = self._predict(pose, parent_pose, v_l, w_l, useq, xi0)[0][1:]
+        q = np.asarray(self.params.q)
+        r = np.asarray(self.params.r)
+        return float((xi**2 @ q).sum() + ((res.du**2) @ r).sum())
+
+    def _predict(self, pose, parent_pose, v_l, w_l, nom, xi0):
+        """Formation errors along the nominal (parent holding (v_l, w_l), follower on nom)."""
         p, slot = self.params, self.slot
         T, Np = p.period_s, p.horizon
         xl, yl, thl = rollout(*parent_pose, np.full(Np, v_l), np.full(Np, w_l), T)
@@ -236,6 +267,23 @@ class FollowerController(_Base):
         beta_raw = thl - thf  # continuous: both headings come from cumulative sums
         e_beta = xi0[2] + (beta_raw - beta_raw[0])
         xi_nom = np.stack([rho - slot.rho_m, e_psi, e_beta], axis=1)  # (Np+1, 3)
+        return xi_nom, rho
+
+    def _along_nominal(
+        self,
+        pose: tuple[float, float, float],
+        parent_pose: tuple[float, float, float],
+        v_l: float,
+        w_l: float,
+        nom: np.ndarray,
+        xi0: np.ndarray,
+        u_r: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """A_i, B_i, c_i along the nominal: parent holding (v_l, w_l), follower on nom."""
+        p, slot = self.params, self.slot
+        T = p.period_s
+        xi_nom, rho = self._predict(pose, parent_pose, v_l, w_l, nom, xi0)
+        e_psi, e_beta = xi_nom[:, 1], xi_nom[:, 2]
         psi = e_psi + slot.psi_rad
         beta = e_beta + slot.beta_rad
         Ac, Bc = formation_jacobians(rho[:-1], psi[:-1], beta[:-1], v_l, nom[:, 0])

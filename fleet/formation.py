@@ -89,15 +89,19 @@ def formation_jacobians(
     beta: np.ndarray | float,
     v_l: np.ndarray | float,
     v_f: np.ndarray | float,
+    rho_floor_m: float = 0.05,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Continuous-time Jacobians of eq. 14 w.r.t. (rho, psi, beta) and (v_f, w_f) (eq. 70-79).
 
     Vectorised: array arguments of shape (n,) give A of shape (n, 3, 3) and B of shape (n, 3, 2).
     Signs restored per NOTES.md; b32 = -1 (printed as +1, which makes every case diverge).
+    rho is floored at rho_floor_m: (rho, psi) are singular at rho = 0, where a21 ~ 1/rho^2 would
+    make the linear model useless (and the QP numerically indefinite).
     """
     rho, psi, beta, v_l, v_f = np.broadcast_arrays(
         *(np.asarray(a, dtype=float) for a in (rho, psi, beta, v_l, v_f))
     )
+    rho = np.maximum(rho, rho_floor_m)
     s_pb, c_pb = np.sin(psi + beta), np.cos(psi + beta)
     s_p, c_p = np.sin(psi), np.cos(psi)
     lat = v_l * s_p - v_f * s_pb

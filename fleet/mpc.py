@@ -39,6 +39,7 @@ from fleet.errors import ConfigError
 
 _SOLVED = osqp.SolverStatus.OSQP_SOLVED
 _INF = 1e30  # OSQP_INFTY: bounds beyond it are infinite to OSQP
+_H_MAX = 1e10  # beyond this the KKT factorisation loses quasi-definiteness in double precision
 
 
 @dataclass(frozen=True)
@@ -53,13 +54,18 @@ class MpcSettings:
     r: tuple[float, ...]  # per move, length nu
     slack_weight: float  # rho_eps
     du_max: tuple[float, ...]  # |du| per period, length nu
+    terminal_weight: float = 1.0  # Q at the last predicted step is scaled by this
     soft_lower: tuple[int, ...] = ()  # outputs with a soft lower bound (eq. 38)
     soft_upper: tuple[int, ...] = ()  # outputs with a soft upper bound
-    eps_abs: float = 1e-6
-    eps_rel: float = 1e-6
+    eps_abs: float = 1e-5
+    eps_rel: float = 1e-5
     max_iter: int = 4000
     polish: bool = False
     check_termination: int = 5  # iterations between convergence checks (OSQP default 25)
+    # OSQP's own Ruiz scaling is recomputed on every matrix update (1.x), which costs more than
+    # the factorisation here; the condensed problem is scaled well enough without it
+    scaling: int = 0
+    osqp_extra: tuple[tuple[str, object], ...] = ()  # further OSQP settings, as (name, value)
 
     def __post_init__(self) -> None:
         if not (1 <= self.control_horizon <= self.horizon):
@@ -91,6 +97,20 @@ class MpcResult:
     predicted: np.ndarray = field(repr=False)  # (Np, nx) predicted xi(k+1 .. k+Np), linear model
 
 
+@dataclass(frozen=True)
+class QpData:
+    """min 0.5 z'Pz + q'z  s.t.  l <= A z <= u, with z = [dU, eps]; Y = theta dU + f."""
+
+    P: np.ndarray
+    q: np.ndarray
+    A: np.ndarray
+    l: np.ndarray
+    u: np.ndarray
+    theta: np.ndarray
+    f: np.ndarray
+    nz: int
+
+
 class CondensedLtvMpc:
     """Condensed LTV-MPC over OSQP, built once, updated and warm-started every step."""
 
@@ -106,6 +126,7 @@ class CondensedLtvMpc:
         self._mask3 = self._move_mask[:, None, :]  # (Np, 1, nd)
         self._sel = np.tile(np.arange(nu), Nc)  # column j of move l is input j
         self._qbar = np.tile(np.asarray(s.q, dtype=float), Np)  # diag of Q over the horizon
+        self._qbar[-nx:] *= s.terminal_weight
         self._rbar = np.tile(np.asarray(s.r, dtype=float), Nc)
         # per-step affine maps E_i: columns [:nd] the moves, column nd the constant
         self._E = np.zeros((Np, nx, nd + 1))
@@ -162,6 +183,7 @@ class CondensedLtvMpc:
         self._lo_cum = self._l[nd : 2 * nd].reshape(Nc, nu)  # views: u~ box per move
         self._hi_cum = self._u[nd : 2 * nd].reshape(Nc, nu)
         self._g = np.zeros(self._nz)
+        self._last: tuple[np.ndarray, np.ndarray] = (np.zeros((0, 0)), np.zeros(0))
         self._solver = osqp.OSQP()
         self._solver.setup(
             P=self._csc(self._H + 1.0 * p_pattern, p_pattern),  # nonzero placeholders keep the pattern
@@ -174,13 +196,44 @@ class CondensedLtvMpc:
             max_iter=s.max_iter,
             polishing=s.polish,
             check_termination=s.check_termination,
+            scaling=s.scaling,
             warm_starting=True,
             verbose=False,
+            **dict(s.osqp_extra),
         )
         # the compiled solver behind osqp.OSQP: calling it directly saves ~40 us of wrapper
         # work per step (argument re-checks, a namespace built per solve); public API otherwise
         ext = getattr(self._solver, "_solver", None)
         self._ext = ext if all(hasattr(ext, a) for a in ("update_data_vec", "update_data_mat", "solve", "info", "solution")) else None
+
+    def last_qp(self) -> "QpData":
+        """The QP of the last solve(), as dense copies (for tests and the cvxpy baseline)."""
+        theta, f = self._last
+        nz = self._nz
+        return QpData(
+            P=self._H.copy(),  # H is kept whole (symmetric); OSQP gets its upper triangle
+            q=self._g.copy(),
+            A=self._A_dense.copy(),
+            l=self._l.copy(),
+            u=self._u.copy(),
+            theta=np.array(theta),
+            f=np.array(f),
+            nz=nz,
+        )
+
+    def _failed(self, status: str, u_prev: np.ndarray, f: np.ndarray) -> MpcResult:
+        s = self.settings
+        du = np.zeros((s.control_horizon, s.nu))
+        return MpcResult(
+            ok=False,
+            status=status,
+            iterations=0,
+            solve_time_s=0.0,
+            du=du,
+            slack=math.nan,
+            u_tilde=np.broadcast_to(u_prev, (s.horizon, s.nu)).copy(),
+            predicted=f.reshape(s.horizon, s.nx),
+        )
 
     def _osqp(
         self, q: np.ndarray, lo: np.ndarray, hi: np.ndarray, Px: np.ndarray, Ax: np.ndarray | None
@@ -196,7 +249,9 @@ class CondensedLtvMpc:
             info, x = res.info, res.x
         else:
             ext.update_data_vec(q=q, l=np.maximum(lo, -_INF), u=np.minimum(hi, _INF))
-            ext.update_data_mat(P_x=Px, P_i=None, A_x=Ax, A_i=None)
+            if ext.update_data_mat(P_x=Px, P_i=None, A_x=Ax, A_i=None) != 0:
+                # OSQP refused the new matrices (KKT not quasi-definite) and kept the old ones
+                return False, "matrix update refused", 0, 0.0, q
             ext.solve()
             info, x = ext.info, ext.solution.x
         return info.status_val == _SOLVED, info.status, int(info.iter), float(info.solve_time), x
@@ -284,6 +339,10 @@ class CondensedLtvMpc:
             Ad[r0 : r0 + Np, :nd] = theta[o::nx]
             hi[r0 : r0 + Np] = (y_hi[:, j] if y_hi is not None else np.inf) - f3[:, o]
             r0 += Np
+        if not (np.isfinite(H).all() and np.abs(H).max() < _H_MAX):
+            # a model this ill-conditioned (rho -> 0 in the follower's) is not worth solving
+            return self._failed("ill-conditioned model", u_prev, f)
+        self._last = (theta, f)
         Px = H.ravel()[self._P_gather]
         Ax = Ad.ravel()[self._A_gather] if r0 > 2 * nd else None
         ok, status, iters, t_solve, z = self._osqp(g, lo, hi, Px, Ax)

@@ -149,8 +149,8 @@ class Limits(_Config, kw_only=True):
 class SolverConfig(_Config, kw_only=True):
     """OSQP settings for every MPC."""
 
-    eps_abs: Positive = 1e-6
-    eps_rel: Positive = 1e-6
+    eps_abs: Positive = 1e-5
+    eps_rel: Positive = 1e-5
     max_iter: Annotated[int, msgspec.Meta(ge=10)] = 4000
     polish: bool = False
 
@@ -176,6 +176,7 @@ class MpcConfig(_Config, kw_only=True):
     leader_q: tuple[NonNegative, NonNegative, NonNegative] | None = None
     leader_r: tuple[Positive, Positive] | None = None
     min_separation_m: NonNegative = 0.0
+    terminal_weight: Annotated[float, msgspec.Meta(ge=1, le=1e4)] = 1.0
     solver: SolverConfig = SolverConfig()
 
     def __post_init__(self) -> None:

@@ -77,6 +77,7 @@ def controller_params(sc: Scenario, role: str) -> ControllerParams:
         slack_weight=m.slack_weight,
         linearization=m.linearization,
         min_separation_m=0.0 if leader else m.min_separation_m,
+        terminal_weight=m.terminal_weight,
         eps_abs=m.solver.eps_abs,
         eps_rel=m.solver.eps_rel,
         max_iter=m.solver.max_iter,
