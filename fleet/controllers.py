@@ -31,11 +31,14 @@ from typing import Literal
 import numpy as np
 
 from fleet.formation import Slot, formation_jacobians, formation_state, reference_input
+from fleet.kernels import kernels
 from fleet.kinematics import InputLimits, rollout, wrap_angle
 from fleet.mpc import CondensedLtvMpc, MpcResult, MpcSettings
 
 Linearization = Literal["paper", "reference", "measured", "trajectory"]
 LINEARIZATIONS: tuple[str, ...] = ("paper", "reference", "measured", "trajectory")
+#: the follower's Jacobians floor rho here: (rho, psi) are singular at rho = 0
+RHO_FLOOR_M = 0.05
 
 
 @dataclass(frozen=True)
@@ -91,12 +94,20 @@ class Command:
 
 
 class _Base:
-    def __init__(self, params: ControllerParams, soft_lower: tuple[int, ...] = ()) -> None:
+    def __init__(
+        self, params: ControllerParams, soft_lower: tuple[int, ...] = (), use_kernels: bool = True
+    ) -> None:
         self.params = params
-        self.mpc = CondensedLtvMpc(params.mpc_settings(soft_lower))
+        self.mpc = CondensedLtvMpc(params.mpc_settings(soft_lower), use_kernels=use_kernels)
+        self._kern = kernels if use_kernels else None
         self._lo = params.limits.lower
         self._hi = params.limits.upper
         self._nominal: np.ndarray | None = None  # (Np, 2) absolute inputs predicted for k..k+Np-1
+
+    def _model_buffers(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Fresh (Np,3,3), (Np,3,2), (Np,3) arrays for a kernel to fill."""
+        Np = self.params.horizon
+        return np.empty((Np, 3, 3)), np.empty((Np, 3, 2)), np.empty((Np, 3))
 
     def reset(self) -> None:
         """Forget the previous solution (a new plan or slot)."""
@@ -141,15 +152,7 @@ class LeaderController(_Base):
         c = None
         if p.linearization == "trajectory":
             nom = self._shifted_nominal(u_r)
-            xs, ys, ths = rollout(x, y, th, nom[:, 0], nom[:, 1], T)
-            dth = np.diff(ths - ref[:, 2])
-            e_th = xi0[2] + np.concatenate(([0.0], np.cumsum((dth + np.pi) % (2 * np.pi) - np.pi)))
-            xi_nom = np.stack([xs - ref[:, 0], ys - ref[:, 1], e_th], axis=1)  # (Np+1, 3)
-            A, B = _unicycle_jacobians(ths[:-1], nom[:, 0], T)
-            # c_i = xi_nom(i+1) - A_i xi_nom(i) - B_i (u_nom(i) - u_r(k))
-            c = xi_nom[1:] - np.einsum("nij,nj->ni", A, xi_nom[:-1]) - np.einsum(
-                "nij,nj->ni", B, nom - u_r
-            )
+            A, B, c = self._along_nominal(pose, ref, nom, xi0, u_r)
         else:
             if p.linearization == "measured":
                 th_lin, v_lin = th, float(np.clip(u_applied[0], self._lo[0], self._hi[0]))
@@ -160,13 +163,31 @@ class LeaderController(_Base):
         res = self.mpc.solve(xi0, u_prev, A, B, self._lo - u_r, self._hi - u_r, c=c)
         return self._finish(res, u_prev, u_r, xi0)
 
+    def _along_nominal(
+        self, pose: tuple[float, float, float], ref: np.ndarray, nom: np.ndarray, xi0: np.ndarray, u_r: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """A_i, B_i, c_i of the leader on the nominal inputs nom against the reference."""
+        T = self.params.period_s
+        if self._kern is not None:  # the numpy below, in C
+            A, B, c = self._model_buffers()
+            self._kern.leader_model(np.array(pose), ref, nom, T, xi0, u_r, A, B, c)
+            return A, B, c
+        xs, ys, ths = rollout(*pose, nom[:, 0], nom[:, 1], T)
+        dth = np.diff(ths - ref[:, 2])
+        e_th = xi0[2] + np.concatenate(([0.0], np.cumsum((dth + np.pi) % (2 * np.pi) - np.pi)))
+        xi_nom = np.stack([xs - ref[:, 0], ys - ref[:, 1], e_th], axis=1)  # (Np+1, 3)
+        A, B = _unicycle_jacobians(ths[:-1], nom[:, 0], T)
+        # c_i = xi_nom(i+1) - A_i xi_nom(i) - B_i (u_nom(i) - u_r(k))
+        c = xi_nom[1:] - (A @ xi_nom[:-1, :, None])[:, :, 0] - (B @ (nom - u_r)[:, :, None])[:, :, 0]
+        return A, B, c
+
 
 class FollowerController(_Base):
     """Formation keeping in (rho, psi, beta) relative to a parent (eq. 67-79)."""
 
-    def __init__(self, params: ControllerParams, slot: Slot) -> None:
+    def __init__(self, params: ControllerParams, slot: Slot, use_kernels: bool = True) -> None:
         soft = (0,) if params.min_separation_m > 0.0 else ()
-        super().__init__(params, soft_lower=soft)
+        super().__init__(params, soft_lower=soft, use_kernels=use_kernels)
         self.slot = slot
         self._y_lo = (
             np.full((params.horizon, 1), params.min_separation_m - slot.rho_m) if soft else None
@@ -282,19 +303,24 @@ class FollowerController(_Base):
         """A_i, B_i, c_i along the nominal: parent holding (v_l, w_l), follower on nom."""
         p, slot = self.params, self.slot
         T = p.period_s
+        if self._kern is not None:  # the numpy below, in C
+            A, B, c = self._model_buffers()
+            self._kern.follower_model(
+                np.array(pose), np.array(parent_pose), v_l, w_l, nom, T, slot.rho_m, slot.psi_rad,
+                slot.beta_rad, xi0, u_r, RHO_FLOOR_M, A, B, c,
+            )
+            return A, B, c
         xi_nom, rho = self._predict(pose, parent_pose, v_l, w_l, nom, xi0)
         e_psi, e_beta = xi_nom[:, 1], xi_nom[:, 2]
         psi = e_psi + slot.psi_rad
         beta = e_beta + slot.beta_rad
-        Ac, Bc = formation_jacobians(rho[:-1], psi[:-1], beta[:-1], v_l, nom[:, 0])
+        Ac, Bc = formation_jacobians(rho[:-1], psi[:-1], beta[:-1], v_l, nom[:, 0], RHO_FLOOR_M)
         A = Ac * T
         A[:, 0, 0] += 1.0
         A[:, 1, 1] += 1.0
         A[:, 2, 2] += 1.0
         B = Bc * T
-        c = xi_nom[1:] - np.einsum("nij,nj->ni", A, xi_nom[:-1]) - np.einsum(
-            "nij,nj->ni", B, nom - u_r
-        )
+        c = xi_nom[1:] - (A @ xi_nom[:-1, :, None])[:, :, 0] - (B @ (nom - u_r)[:, :, None])[:, :, 0]
         return A, B, c
 
 

@@ -36,6 +36,7 @@ import scipy.sparse as sp
 from scipy.linalg.lapack import dtbtrs as _dtbtrs
 
 from fleet.errors import ConfigError
+from fleet.kernels import kernels
 
 _SOLVED = osqp.SolverStatus.OSQP_SOLVED
 _INF = 1e30  # OSQP_INFTY: bounds beyond it are infinite to OSQP
@@ -114,7 +115,7 @@ class QpData:
 class CondensedLtvMpc:
     """Condensed LTV-MPC over OSQP, built once, updated and warm-started every step."""
 
-    def __init__(self, settings: MpcSettings) -> None:
+    def __init__(self, settings: MpcSettings, use_kernels: bool = True) -> None:
         s = self.settings = settings
         nx, nu, Np, Nc = s.nx, s.nu, s.horizon, s.control_horizon
         self._nd = nd = nu * Nc  # number of move variables
@@ -183,6 +184,9 @@ class CondensedLtvMpc:
         self._lo_cum = self._l[nd : 2 * nd].reshape(Nc, nu)  # views: u~ box per move
         self._hi_cum = self._u[nd : 2 * nd].reshape(Nc, nu)
         self._g = np.zeros(self._nz)
+        self._theta = np.zeros((Np * nx, nd))
+        self._f = np.zeros(Np * nx)
+        self._kernel = kernels.build_qp if (kernels is not None and use_kernels) else None
         self._last: tuple[np.ndarray, np.ndarray] = (np.zeros((0, 0)), np.zeros(0))
         self._solver = osqp.OSQP()
         self._solver.setup(
@@ -314,16 +318,19 @@ class CondensedLtvMpc:
         """
         s = self.settings
         nx, nu, Np, Nc, nd = s.nx, s.nu, s.horizon, s.control_horizon, self._nd
-        theta, f = self.condense(xi0, u_prev, A, B, c)
-        # cost: J = (Theta dU + f)' Qbar (Theta dU + f) + dU' Rbar dU + rho eps^2
-        qt = self._qbar[:, None] * theta
-        H = self._H
-        H[:nd, :nd] = theta.T @ qt
-        H[:nd, :nd] *= 2.0
-        H[self._diag] += 2.0 * self._rbar
-        g = self._g
-        g[:nd] = qt.T @ f
-        g[:nd] *= 2.0
+        H, g = self._H, self._g
+        if self._kernel is not None:  # the same two blocks below, in C
+            theta, f = self._theta, self._f
+            self._kernel(A, B, c, xi0, u_prev, self._qbar, self._rbar, nx, nu, Np, Nc, theta, f, H, g)
+        else:
+            theta, f = self.condense(xi0, u_prev, A, B, c)
+            # cost: J = (Theta dU + f)' Qbar (Theta dU + f) + dU' Rbar dU + rho eps^2
+            qt = self._qbar[:, None] * theta
+            H[:nd, :nd] = theta.T @ qt
+            H[:nd, :nd] *= 2.0
+            H[self._diag] += 2.0 * self._rbar
+            g[:nd] = qt.T @ f
+            g[:nd] *= 2.0
         # bounds
         lo, hi = self._l, self._u
         self._lo_cum[:] = u_lo - u_prev

@@ -1,0 +1,330 @@
+/*
+ * fleet._kernels: the hot loops of one control step, in C.
+ *
+ * Each function is a line-for-line transcription of a numpy reference in fleet/ (named in its
+ * comment); the tests run both on random inputs and require them to agree. The numpy versions
+ * stay the readable statement of the maths and the fallback when this module is not built
+ * (or TCR_PURE_NUMPY=1). Arrays arrive through the buffer protocol: C-contiguous float64, sizes
+ * checked here; no numpy C API, so the module builds with nothing but the Python headers.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <math.h>
+#include <string.h>
+
+typedef struct {
+    Py_buffer view;
+    double *p;
+    Py_ssize_t n;
+    int held;
+} Arr;
+
+static int arr_get(PyObject *obj, Arr *a, int writable, const char *name) {
+    int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
+    a->held = 0;
+    if (PyObject_GetBuffer(obj, &a->view, flags) < 0) {
+        PyErr_Format(PyExc_TypeError, "%s: expected a C-contiguous%s float64 array", name,
+                     writable ? " writable" : "");
+        return -1;
+    }
+    a->held = 1;
+    const char *f = a->view.format ? a->view.format : "B";
+    if (a->view.itemsize != 8 || !(strcmp(f, "d") == 0 || strcmp(f, "<d") == 0 || strcmp(f, "=d") == 0)) {
+        PyErr_Format(PyExc_TypeError, "%s: expected float64, got format %s", name, f);
+        return -1;
+    }
+    a->p = (double *)a->view.buf;
+    a->n = a->view.len / 8;
+    return 0;
+}
+
+static void arr_release(Arr *a) {
+    if (a->held) PyBuffer_Release(&a->view);
+    a->held = 0;
+}
+
+static int arr_len(const Arr *a, Py_ssize_t want, const char *name) {
+    if (a->n != want) {
+        PyErr_Format(PyExc_ValueError, "%s: expected %zd values, got %zd", name, want, a->n);
+        return -1;
+    }
+    return 0;
+}
+
+/* Python's (a + pi) % (2 pi) - pi: floor-modulo, result in [-pi, pi) */
+static inline double wrap(double a) {
+    const double two_pi = 2.0 * M_PI;
+    double m = fmod(a + M_PI, two_pi);
+    if (m < 0.0) m += two_pi;
+    return m - M_PI;
+}
+
+/* np.sinc(h / pi) = sin(h) / h, exactly 1 at h = 0 */
+static inline double sinc(double h) { return h == 0.0 ? 1.0 : sin(h) / h; }
+
+/* fleet.kinematics.rollout: exact ZOH chords, cumulated in order */
+static void rollout(double x, double y, double th, const double *v, const double *w, Py_ssize_t vstride,
+                    Py_ssize_t n, double T, double *xs, double *ys, double *ths) {
+    xs[0] = x;
+    ys[0] = y;
+    ths[0] = th;
+    double cth = th;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        double wi = w[i * vstride], vi = v[i * vstride];
+        ths[i + 1] = ths[i] + wi * T;
+        double half = 0.5 * wi * T;
+        double chord = vi * T * sinc(half);
+        double mid = cth + half;
+        xs[i + 1] = xs[i] + chord * cos(mid);
+        ys[i + 1] = ys[i] + chord * sin(mid);
+        cth = ths[i + 1];
+    }
+}
+
+/*
+ * build_qp(A, B, c, xi0, u_prev, qbar, rbar, nx, nu, Np, Nc, theta, f, H, g)
+ * fleet.mpc.CondensedLtvMpc.condense + the cost of solve():
+ *   x(i+1) = A_i x(i) + B_i u~(i) + c_i,  u~(i) = u~(k-1) + sum_{l <= min(i, Nc-1)} du(l)
+ *   theta (Np nx, nd), f (Np nx): Y = theta dU + f
+ *   H[:nd, :nd] = 2 (theta' Qbar theta + Rbar),  g[:nd] = 2 theta' Qbar f   (H is nz x nz)
+ * A is (nx, nx) (frozen) or (Np, nx, nx); B likewise; c is None or (Np, nx).
+ */
+static PyObject *build_qp(PyObject *self, PyObject *args) {
+    PyObject *oA, *oB, *oc, *ox, *ou, *oq, *orr, *oth, *of, *oH, *og;
+    Py_ssize_t nx, nu, Np, Nc;
+    if (!PyArg_ParseTuple(args, "OOOOOOOnnnnOOOO", &oA, &oB, &oc, &ox, &ou, &oq, &orr, &nx, &nu, &Np,
+                          &Nc, &oth, &of, &oH, &og))
+        return NULL;
+    Arr A = {0}, B = {0}, c = {0}, x0 = {0}, up = {0}, q = {0}, r = {0}, th = {0}, f = {0}, H = {0}, g = {0};
+    PyObject *ret = NULL;
+    double *X = NULL, *Xn = NULL;
+    Py_ssize_t nd = nu * Nc, ncol = nd + 1, nz = nd + 1;
+    if (nx < 1 || nu < 1 || Np < 1 || Nc < 1 || Nc > Np) {
+        PyErr_SetString(PyExc_ValueError, "build_qp: bad sizes");
+        return NULL;
+    }
+    if (arr_get(oA, &A, 0, "A") || arr_get(oB, &B, 0, "B") || arr_get(ox, &x0, 0, "xi0") ||
+        arr_get(ou, &up, 0, "u_prev") || arr_get(oq, &q, 0, "qbar") || arr_get(orr, &r, 0, "rbar") ||
+        arr_get(oth, &th, 1, "theta") || arr_get(of, &f, 1, "f") || arr_get(oH, &H, 1, "H") ||
+        arr_get(og, &g, 1, "g"))
+        goto done;
+    if (oc != Py_None && arr_get(oc, &c, 0, "c")) goto done;
+    int frozenA = A.n == nx * nx, frozenB = B.n == nx * nu;
+    if ((!frozenA && arr_len(&A, Np * nx * nx, "A")) || (!frozenB && arr_len(&B, Np * nx * nu, "B")) ||
+        (c.held && arr_len(&c, Np * nx, "c")) || arr_len(&x0, nx, "xi0") || arr_len(&up, nu, "u_prev") ||
+        arr_len(&q, Np * nx, "qbar") || arr_len(&r, nd, "rbar") || arr_len(&th, Np * nx * nd, "theta") ||
+        arr_len(&f, Np * nx, "f") || arr_len(&H, nz * nz, "H") || arr_len(&g, nz, "g"))
+        goto done;
+    X = calloc((size_t)(nx * ncol), sizeof(double));
+    Xn = calloc((size_t)(nx * ncol), sizeof(double));
+    if (!X || !Xn) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    for (Py_ssize_t rr = 0; rr < nx; rr++) X[rr * ncol + nd] = x0.p[rr]; /* x(0) = xi0 */
+    for (Py_ssize_t i = 0; i < Np; i++) {
+        const double *Ai = A.p + (frozenA ? 0 : i * nx * nx);
+        const double *Bi = B.p + (frozenB ? 0 : i * nx * nu);
+        Py_ssize_t lmax = i < Nc - 1 ? i : Nc - 1;      /* moves acting on u~(i) */
+        Py_ssize_t live = (i < Nc - 1 ? i + 1 : Nc) * nu; /* columns that can be nonzero */
+        for (Py_ssize_t rr = 0; rr < nx; rr++) {
+            double *xn = Xn + rr * ncol;
+            for (Py_ssize_t col = 0; col < live; col++) {
+                double s = 0.0;
+                for (Py_ssize_t k = 0; k < nx; k++) s += Ai[rr * nx + k] * X[k * ncol + col];
+                xn[col] = s;
+            }
+            for (Py_ssize_t col = live; col < nd; col++) xn[col] = 0.0;
+            double s = 0.0;
+            for (Py_ssize_t k = 0; k < nx; k++) s += Ai[rr * nx + k] * X[k * ncol + nd];
+            for (Py_ssize_t j = 0; j < nu; j++) s += Bi[rr * nu + j] * up.p[j];
+            if (c.held) s += c.p[i * nx + rr];
+            xn[nd] = s;
+            for (Py_ssize_t l = 0; l <= lmax; l++)
+                for (Py_ssize_t j = 0; j < nu; j++) xn[l * nu + j] += Bi[rr * nu + j];
+            memcpy(th.p + (i * nx + rr) * nd, xn, (size_t)nd * sizeof(double));
+            f.p[i * nx + rr] = xn[nd];
+        }
+        double *t = X;
+        X = Xn;
+        Xn = t;
+    }
+    /* H = 2 (theta' Qbar theta + Rbar), g = 2 theta' Qbar f; row (i, rr) is nonzero only in its live columns */
+    for (Py_ssize_t a = 0; a < nd; a++) {
+        for (Py_ssize_t b = 0; b < nd; b++) H.p[a * nz + b] = 0.0;
+        g.p[a] = 0.0;
+    }
+    for (Py_ssize_t i = 0; i < Np; i++) {
+        Py_ssize_t live = (i < Nc - 1 ? i + 1 : Nc) * nu;
+        for (Py_ssize_t rr = 0; rr < nx; rr++) {
+            const double *row = th.p + (i * nx + rr) * nd;
+            double w = q.p[i * nx + rr], fr = f.p[i * nx + rr];
+            if (w == 0.0) continue;
+            for (Py_ssize_t a = 0; a < live; a++) {
+                double ta = w * row[a];
+                double *Ha = H.p + a * nz;
+                for (Py_ssize_t b = a; b < live; b++) Ha[b] += ta * row[b];
+                g.p[a] += ta * fr;
+            }
+        }
+    }
+    for (Py_ssize_t a = 0; a < nd; a++) {
+        H.p[a * nz + a] = 2.0 * (H.p[a * nz + a] + r.p[a]);
+        for (Py_ssize_t b = a + 1; b < nd; b++) {
+            double v = 2.0 * H.p[a * nz + b];
+            H.p[a * nz + b] = v;
+            H.p[b * nz + a] = v;
+        }
+        g.p[a] *= 2.0;
+    }
+    ret = Py_None;
+    Py_INCREF(ret);
+done:
+    free(X);
+    free(Xn);
+    arr_release(&A); arr_release(&B); arr_release(&c); arr_release(&x0); arr_release(&up);
+    arr_release(&q); arr_release(&r); arr_release(&th); arr_release(&f); arr_release(&H); arr_release(&g);
+    return ret;
+}
+
+/*
+ * follower_model(pose, parent, v_l, w_l, nom, T, rho_d, psi_d, beta_d, xi0, u_r, rho_floor, A, B, c)
+ * fleet.controllers.FollowerController._along_nominal (+ _predict, formation_jacobians):
+ * parent holding (v_l, w_l), follower on nom (Np, 2); A_i = I + T A(x_nom(i)), B_i = T B(.),
+ * c_i = xi_nom(i+1) - A_i xi_nom(i) - B_i (u_nom(i) - u_r).
+ */
+static PyObject *follower_model(PyObject *self, PyObject *args) {
+    PyObject *opose, *opar, *onom, *ox, *our, *oA, *oB, *oc;
+    double v_l, w_l, T, rho_d, psi_d, beta_d, rho_floor;
+    if (!PyArg_ParseTuple(args, "OOddOddddOOdOOO", &opose, &opar, &v_l, &w_l, &onom, &T, &rho_d, &psi_d,
+                          &beta_d, &ox, &our, &rho_floor, &oA, &oB, &oc))
+        return NULL;
+    Arr pose = {0}, par = {0}, nom = {0}, x0 = {0}, ur = {0}, A = {0}, B = {0}, c = {0};
+    PyObject *ret = NULL;
+    double *buf = NULL;
+    if (arr_get(opose, &pose, 0, "pose") || arr_get(opar, &par, 0, "parent_pose") ||
+        arr_get(onom, &nom, 0, "nom") || arr_get(ox, &x0, 0, "xi0") || arr_get(our, &ur, 0, "u_r") ||
+        arr_get(oA, &A, 1, "A") || arr_get(oB, &B, 1, "B") || arr_get(oc, &c, 1, "c"))
+        goto done;
+    Py_ssize_t Np = nom.n / 2;
+    if (arr_len(&pose, 3, "pose") || arr_len(&par, 3, "parent_pose") || arr_len(&nom, 2 * Np, "nom") ||
+        arr_len(&x0, 3, "xi0") || arr_len(&ur, 2, "u_r") || arr_len(&A, Np * 9, "A") ||
+        arr_len(&B, Np * 6, "B") || arr_len(&c, Np * 3, "c"))
+        goto done;
+    Py_ssize_t m = Np + 1;
+    buf = malloc((size_t)(9 * m) * sizeof(double));
+    if (!buf) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    double *xl = buf, *yl = buf + m, *thl = buf + 2 * m, *xf = buf + 3 * m, *yf = buf + 4 * m,
+           *thf = buf + 5 * m, *er = buf + 6 * m, *ep = buf + 7 * m, *eb = buf + 8 * m;
+    double vl = v_l, wl = w_l;
+    rollout(par.p[0], par.p[1], par.p[2], &vl, &wl, 0, Np, T, xl, yl, thl);
+    rollout(pose.p[0], pose.p[1], pose.p[2], nom.p, nom.p + 1, 2, Np, T, xf, yf, thf);
+    double prev_raw = 0.0, beta0 = thl[0] - thf[0];
+    for (Py_ssize_t j = 0; j < m; j++) {
+        double dx = xl[j] - xf[j], dy = yl[j] - yf[j];
+        er[j] = hypot(dx, dy) - rho_d;
+        double raw = atan2(dy, dx) - thl[j]; /* + pi and psi_d are constant offsets */
+        ep[j] = j == 0 ? x0.p[1] : ep[j - 1] + wrap(raw - prev_raw);
+        prev_raw = raw;
+        eb[j] = x0.p[2] + ((thl[j] - thf[j]) - beta0);
+    }
+    for (Py_ssize_t i = 0; i < Np; i++) {
+        double rho = er[i] + rho_d;
+        if (rho < rho_floor) rho = rho_floor;
+        double psi = ep[i] + psi_d, beta = eb[i] + beta_d, v_f = nom.p[2 * i];
+        double spb = sin(psi + beta), cpb = cos(psi + beta), sp = sin(psi), cp = cos(psi);
+        double lat = v_l * sp - v_f * spb;
+        double *Ai = A.p + 9 * i, *Bi = B.p + 6 * i, *ci = c.p + 3 * i;
+        Ai[0] = 1.0;                                  Ai[1] = T * lat;                               Ai[2] = T * (-v_f * spb);
+        Ai[3] = T * (-lat / (rho * rho));             Ai[4] = 1.0 + T * (v_l * cp - v_f * cpb) / rho; Ai[5] = T * (-v_f * cpb / rho);
+        Ai[6] = 0.0;                                  Ai[7] = 0.0;                                   Ai[8] = 1.0;
+        Bi[0] = T * cpb;         Bi[1] = 0.0;
+        Bi[2] = T * (-spb / rho); Bi[3] = 0.0;
+        Bi[4] = 0.0;             Bi[5] = -T;
+        double xi[3] = {er[i], ep[i], eb[i]}, xn[3] = {er[i + 1], ep[i + 1], eb[i + 1]};
+        double du0 = nom.p[2 * i] - ur.p[0], du1 = nom.p[2 * i + 1] - ur.p[1];
+        for (int rr = 0; rr < 3; rr++)
+            ci[rr] = xn[rr] - (Ai[3 * rr] * xi[0] + Ai[3 * rr + 1] * xi[1] + Ai[3 * rr + 2] * xi[2]) -
+                     (Bi[2 * rr] * du0 + Bi[2 * rr + 1] * du1);
+    }
+    ret = Py_None;
+    Py_INCREF(ret);
+done:
+    free(buf);
+    arr_release(&pose); arr_release(&par); arr_release(&nom); arr_release(&x0); arr_release(&ur);
+    arr_release(&A); arr_release(&B); arr_release(&c);
+    return ret;
+}
+
+/*
+ * leader_model(pose, ref, nom, T, xi0, u_r, A, B, c)
+ * fleet.controllers.LeaderController.step, "trajectory" branch: the leader on nom (Np, 2)
+ * against ref (Np+1, 5) rows x, y, theta, v, omega; eq. 54-55 at every predicted step.
+ */
+static PyObject *leader_model(PyObject *self, PyObject *args) {
+    PyObject *opose, *oref, *onom, *ox, *our, *oA, *oB, *oc;
+    double T;
+    if (!PyArg_ParseTuple(args, "OOOdOOOOO", &opose, &oref, &onom, &T, &ox, &our, &oA, &oB, &oc)) return NULL;
+    Arr pose = {0}, ref = {0}, nom = {0}, x0 = {0}, ur = {0}, A = {0}, B = {0}, c = {0};
+    PyObject *ret = NULL;
+    double *buf = NULL;
+    if (arr_get(opose, &pose, 0, "pose") || arr_get(oref, &ref, 0, "ref") || arr_get(onom, &nom, 0, "nom") ||
+        arr_get(ox, &x0, 0, "xi0") || arr_get(our, &ur, 0, "u_r") || arr_get(oA, &A, 1, "A") ||
+        arr_get(oB, &B, 1, "B") || arr_get(oc, &c, 1, "c"))
+        goto done;
+    Py_ssize_t Np = nom.n / 2, m = Np + 1;
+    if (arr_len(&pose, 3, "pose") || arr_len(&ref, 5 * m, "ref") || arr_len(&nom, 2 * Np, "nom") ||
+        arr_len(&x0, 3, "xi0") || arr_len(&ur, 2, "u_r") || arr_len(&A, Np * 9, "A") ||
+        arr_len(&B, Np * 6, "B") || arr_len(&c, Np * 3, "c"))
+        goto done;
+    buf = malloc((size_t)(6 * m) * sizeof(double));
+    if (!buf) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    double *xs = buf, *ys = buf + m, *ths = buf + 2 * m, *ex = buf + 3 * m, *ey = buf + 4 * m, *et = buf + 5 * m;
+    rollout(pose.p[0], pose.p[1], pose.p[2], nom.p, nom.p + 1, 2, Np, T, xs, ys, ths);
+    for (Py_ssize_t j = 0; j < m; j++) {
+        const double *rj = ref.p + 5 * j;
+        ex[j] = xs[j] - rj[0];
+        ey[j] = ys[j] - rj[1];
+        et[j] = j == 0 ? x0.p[2] : et[j - 1] + wrap((ths[j] - rj[2]) - (ths[j - 1] - ref.p[5 * (j - 1) + 2]));
+    }
+    for (Py_ssize_t i = 0; i < Np; i++) {
+        double th = ths[i], v = nom.p[2 * i], s = sin(th), co = cos(th);
+        double *Ai = A.p + 9 * i, *Bi = B.p + 6 * i, *ci = c.p + 3 * i;
+        Ai[0] = 1.0; Ai[1] = 0.0; Ai[2] = -v * T * s;
+        Ai[3] = 0.0; Ai[4] = 1.0; Ai[5] = v * T * co;
+        Ai[6] = 0.0; Ai[7] = 0.0; Ai[8] = 1.0;
+        Bi[0] = T * co; Bi[1] = 0.0;
+        Bi[2] = T * s;  Bi[3] = 0.0;
+        Bi[4] = 0.0;    Bi[5] = T;
+        double xi[3] = {ex[i], ey[i], et[i]}, xn[3] = {ex[i + 1], ey[i + 1], et[i + 1]};
+        double du0 = nom.p[2 * i] - ur.p[0], du1 = nom.p[2 * i + 1] - ur.p[1];
+        for (int rr = 0; rr < 3; rr++)
+            ci[rr] = xn[rr] - (Ai[3 * rr] * xi[0] + Ai[3 * rr + 1] * xi[1] + Ai[3 * rr + 2] * xi[2]) -
+                     (Bi[2 * rr] * du0 + Bi[2 * rr + 1] * du1);
+    }
+    ret = Py_None;
+    Py_INCREF(ret);
+done:
+    free(buf);
+    arr_release(&pose); arr_release(&ref); arr_release(&nom); arr_release(&x0); arr_release(&ur);
+    arr_release(&A); arr_release(&B); arr_release(&c);
+    return ret;
+}
+
+static PyMethodDef methods[] = {
+    {"build_qp", build_qp, METH_VARARGS, "Condensed prediction and cost of the LTV-MPC (see fleet.mpc)."},
+    {"follower_model", follower_model, METH_VARARGS, "Follower model along a nominal (see fleet.controllers)."},
+    {"leader_model", leader_model, METH_VARARGS, "Leader model along a nominal (see fleet.controllers)."},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "fleet._kernels",
+                                    "Hot loops of the control step (numpy references in fleet/).", -1, methods};
+
+PyMODINIT_FUNC PyInit__kernels(void) { return PyModule_Create(&module); }
