@@ -55,8 +55,8 @@ class ControllerParams:
     linearization: Linearization = "trajectory"
     min_separation_m: float = 0.0  # follower only: soft lower bound on rho (eq. 38); 0 = off
     terminal_weight: float = 1.0  # Q at the end of the horizon scaled by this (1 = the paper)
-    eps_abs: float = 1e-5
-    eps_rel: float = 1e-5
+    eps_abs: float = 1e-4
+    eps_rel: float = 1e-4
     max_iter: int = 4000
     polish: bool = False
 

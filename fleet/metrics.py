@@ -4,7 +4,7 @@ settle_s: the first time after which |rho - rho_d| < 0.02 m and |psi - psi_d| < 
 the end (followers); for the leader, |position error| < 0.02 m and |heading error| < 0.02 rad.
 min_separation_m: the smallest centre distance over all pairs and samples minus twice the radius.
 bound_violations: periods whose QP solution put the command outside the input box by more than
-1e-4 (ten times OSQP's tolerance, so solver rounding is not counted while a formulation error,
+1e-3 (ten times OSQP's tolerance, so solver rounding is not counted while a formulation error,
 e.g. a box taken against the wrong reference input, is); the command applied is always the
 solution projected into the box.
 """
@@ -19,7 +19,7 @@ from fleet.sim import RobotTrace, SimResult
 
 SETTLE_RHO_M = 0.02
 SETTLE_PSI_RAD = 0.02
-BOUND_TOL = 1e-4
+BOUND_TOL = 1e-3
 
 
 def settle_time(t: np.ndarray, inside: np.ndarray) -> float | None:

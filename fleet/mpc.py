@@ -58,14 +58,15 @@ class MpcSettings:
     terminal_weight: float = 1.0  # Q at the last predicted step is scaled by this
     soft_lower: tuple[int, ...] = ()  # outputs with a soft lower bound (eq. 38)
     soft_upper: tuple[int, ...] = ()  # outputs with a soft upper bound
-    eps_abs: float = 1e-5
-    eps_rel: float = 1e-5
+    eps_abs: float = 1e-4
+    eps_rel: float = 1e-4
     max_iter: int = 4000
     polish: bool = False
     check_termination: int = 5  # iterations between convergence checks (OSQP default 25)
-    # OSQP's own Ruiz scaling is recomputed on every matrix update (1.x), which costs more than
-    # the factorisation here; the condensed problem is scaled well enough without it
-    scaling: int = 0
+    # OSQP 1.x recomputes its Ruiz scaling on every matrix update, and at its default of 10
+    # passes that costs more than the factorisation; one pass keeps most of the conditioning
+    # (p99 iterations 494 vs 653 unscaled on Case 1 instances) at a quarter of the price
+    scaling: int = 1
     osqp_extra: tuple[tuple[str, object], ...] = ()  # further OSQP settings, as (name, value)
 
     def __post_init__(self) -> None:

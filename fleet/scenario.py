@@ -149,8 +149,8 @@ class Limits(_Config, kw_only=True):
 class SolverConfig(_Config, kw_only=True):
     """OSQP settings for every MPC."""
 
-    eps_abs: Positive = 1e-5
-    eps_rel: Positive = 1e-5
+    eps_abs: Positive = 1e-4
+    eps_rel: Positive = 1e-4
     max_iter: Annotated[int, msgspec.Meta(ge=10)] = 4000
     polish: bool = False
 
