@@ -90,7 +90,7 @@ def test_example_loads_with_its_values() -> None:
     assert m.leader_q is None and m.leader_q_effective == m.q
     assert m.leader_r is None and m.leader_r_effective == m.r
     assert m.min_separation_m == 0.0
-    assert m.solver == sc.SolverConfig(eps_abs=1e-5, eps_rel=1e-5, max_iter=4000, polish=False)
+    assert m.solver == sc.SolverConfig(eps_abs=1e-4, eps_rel=1e-4, max_iter=4000, polish=False)
     assert m.terminal_weight == 1.0
     assert s.leader.id == "tcr-1" and s.leader.pose == (0.0, 0.0, 0.0)
     assert s.leader.path == LineSpec(goal=(5.0, 0.0))
