@@ -148,7 +148,7 @@ def _baseline(ctl: FollowerController, instances: list[tuple], n: int, quiet: bo
         return None
     solver = "CLARABEL" if "CLARABEL" in cp.installed_solvers() else None
     pick = set(np.linspace(0, len(instances) - 1, min(n, len(instances))).astype(int).tolist())
-    times, diffs = [], []
+    times, diffs, gaps = [], [], []
     prog = Progress("cvxpy baseline", quiet=quiet)
     for i, inputs in enumerate(instances):
         cmd = ctl.step(*inputs)  # keeps our controller on the closed-loop sequence
@@ -159,7 +159,12 @@ def _baseline(ctl: FollowerController, instances: list[tuple], n: int, quiet: bo
         z = _solve_cvxpy(cp, qp, ctl, solver)
         times.append((time.perf_counter_ns() - t0) / 1e3)
         nd = qp.nz - 1
-        diffs.append(float(np.abs(z[:nd] - cmd.result.du.ravel()).max()))
+        ours = np.concatenate([cmd.result.du.ravel(), [cmd.result.slack]])
+        diffs.append(float(np.abs(z[:nd] - ours[:nd]).max()))
+        # the same objective, 0.5 z'Pz + q'z, at both solutions (du can differ along flat
+        # directions of an ill-conditioned QP while the optimum is the same)
+        j_ours, j_cvx = (0.5 * x @ qp.P @ x + qp.q @ x for x in (ours, z))
+        gaps.append(float(abs(j_ours - j_cvx) / max(1.0, abs(j_cvx))))
         prog(len(times), len(pick))
     if not times:
         return None
@@ -169,6 +174,8 @@ def _baseline(ctl: FollowerController, instances: list[tuple], n: int, quiet: bo
         "step_us": Stats.of(times).as_dict(),
         "max_abs_du_diff": max(diffs),
         "median_abs_du_diff": float(np.median(diffs)),
+        "max_rel_objective_gap": max(gaps),
+        "median_rel_objective_gap": float(np.median(gaps)),
     }
 
 
@@ -219,7 +226,8 @@ def render(out: dict) -> str:
     if b:
         lines.append(
             f"speed-up over cvxpy per step: {out['speedup_vs_cvxpy']:.0f}x (target >= {t['speedup_vs_cvxpy']:.0f}x);"
-            f" solutions agree to {b['max_abs_du_diff']:.1e} (max |du| difference)"
+            f" same QP: |du| differs by {b['median_abs_du_diff']:.1e} median, {b['max_abs_du_diff']:.1e} max;"
+            f" objective by {b['median_rel_objective_gap']:.1e} median, {b['max_rel_objective_gap']:.1e} max (relative)"
         )
     else:
         lines.append("cvxpy baseline: skipped (pip install 'tcr-fleet[bench]' to run it)")

@@ -82,7 +82,7 @@ static void rollout(double x, double y, double th, const double *v, const double
 }
 
 /*
- * build_qp(A, B, c, xi0, u_prev, qbar, rbar, nx, nu, Np, Nc, theta, f, H, g)
+ * build_qp(A, B, c, xi0, u_prev, qbar, rbar, nx, nu, Np, Nc, theta, f, H, g)   (H, g may be None)
  * fleet.mpc.CondensedLtvMpc.condense + the cost of solve():
  *   x(i+1) = A_i x(i) + B_i u~(i) + c_i,  u~(i) = u~(k-1) + sum_{l <= min(i, Nc-1)} du(l)
  *   theta (Np nx, nd), f (Np nx): Y = theta dU + f
@@ -105,15 +105,16 @@ static PyObject *build_qp(PyObject *self, PyObject *args) {
     }
     if (arr_get(oA, &A, 0, "A") || arr_get(oB, &B, 0, "B") || arr_get(ox, &x0, 0, "xi0") ||
         arr_get(ou, &up, 0, "u_prev") || arr_get(oq, &q, 0, "qbar") || arr_get(orr, &r, 0, "rbar") ||
-        arr_get(oth, &th, 1, "theta") || arr_get(of, &f, 1, "f") || arr_get(oH, &H, 1, "H") ||
-        arr_get(og, &g, 1, "g"))
+        arr_get(oth, &th, 1, "theta") || arr_get(of, &f, 1, "f"))
         goto done;
+    int want_cost = oH != Py_None;
+    if (want_cost && (arr_get(oH, &H, 1, "H") || arr_get(og, &g, 1, "g"))) goto done;
     if (oc != Py_None && arr_get(oc, &c, 0, "c")) goto done;
     int frozenA = A.n == nx * nx, frozenB = B.n == nx * nu;
     if ((!frozenA && arr_len(&A, Np * nx * nx, "A")) || (!frozenB && arr_len(&B, Np * nx * nu, "B")) ||
         (c.held && arr_len(&c, Np * nx, "c")) || arr_len(&x0, nx, "xi0") || arr_len(&up, nu, "u_prev") ||
         arr_len(&q, Np * nx, "qbar") || arr_len(&r, nd, "rbar") || arr_len(&th, Np * nx * nd, "theta") ||
-        arr_len(&f, Np * nx, "f") || arr_len(&H, nz * nz, "H") || arr_len(&g, nz, "g"))
+        arr_len(&f, Np * nx, "f") || (want_cost && (arr_len(&H, nz * nz, "H") || arr_len(&g, nz, "g"))))
         goto done;
     X = calloc((size_t)(nx * ncol), sizeof(double));
     Xn = calloc((size_t)(nx * ncol), sizeof(double));
@@ -149,6 +150,7 @@ static PyObject *build_qp(PyObject *self, PyObject *args) {
         X = Xn;
         Xn = t;
     }
+    if (!want_cost) goto finished;
     /* H = 2 (theta' Qbar theta + Rbar), g = 2 theta' Qbar f; row (i, rr) is nonzero only in its live columns */
     for (Py_ssize_t a = 0; a < nd; a++) {
         for (Py_ssize_t b = 0; b < nd; b++) H.p[a * nz + b] = 0.0;
@@ -157,26 +159,24 @@ static PyObject *build_qp(PyObject *self, PyObject *args) {
     for (Py_ssize_t i = 0; i < Np; i++) {
         Py_ssize_t live = (i < Nc - 1 ? i + 1 : Nc) * nu;
         for (Py_ssize_t rr = 0; rr < nx; rr++) {
-            const double *row = th.p + (i * nx + rr) * nd;
+            const double *restrict row = th.p + (i * nx + rr) * nd;
             double w = q.p[i * nx + rr], fr = f.p[i * nx + rr];
             if (w == 0.0) continue;
             for (Py_ssize_t a = 0; a < live; a++) {
                 double ta = w * row[a];
-                double *Ha = H.p + a * nz;
-                for (Py_ssize_t b = a; b < live; b++) Ha[b] += ta * row[b];
+                double *restrict Ha = H.p + a * nz;
+                /* full rows (not just b >= a): a contiguous axpy the compiler vectorises */
+                for (Py_ssize_t b = 0; b < live; b++) Ha[b] += ta * row[b];
                 g.p[a] += ta * fr;
             }
         }
     }
     for (Py_ssize_t a = 0; a < nd; a++) {
-        H.p[a * nz + a] = 2.0 * (H.p[a * nz + a] + r.p[a]);
-        for (Py_ssize_t b = a + 1; b < nd; b++) {
-            double v = 2.0 * H.p[a * nz + b];
-            H.p[a * nz + b] = v;
-            H.p[b * nz + a] = v;
-        }
+        for (Py_ssize_t b = 0; b < nd; b++) H.p[a * nz + b] *= 2.0;
+        H.p[a * nz + a] += 2.0 * r.p[a];
         g.p[a] *= 2.0;
     }
+finished:
     ret = Py_None;
     Py_INCREF(ret);
 done:

@@ -115,7 +115,8 @@ class _Base:
 
     def _u_tilde_prev(self, u_applied: tuple[float, float], u_r: np.ndarray) -> np.ndarray:
         # feasibility fix: re-express u~(k-1) against u_r(k), inside the input box
-        return np.clip(np.asarray(u_applied, dtype=float), self._lo, self._hi) - u_r
+        v, w = self.params.limits.clip(float(u_applied[0]), float(u_applied[1]))
+        return np.array((v - u_r[0], w - u_r[1]))
 
     def _shifted_nominal(self, u_ref: np.ndarray) -> np.ndarray:
         """The previous solution's inputs for k .. k+Np-1, or u_r held if there is none."""
@@ -131,7 +132,8 @@ class _Base:
         u_tilde = u_prev + res.du[0]  # u~(k) = u~(k-1) + du*(k)
         raw = u_r + u_tilde  # u(k) = u_r(k) + u~(k)
         v, w = self.params.limits.clip(float(raw[0]), float(raw[1]))
-        self._nominal = np.clip(u_r + res.u_tilde, self._lo, self._hi)
+        nom = u_r + res.u_tilde
+        self._nominal = np.minimum(np.maximum(nom, self._lo, out=nom), self._hi, out=nom)
         return Command(v, w, float(raw[0]), float(raw[1]), (float(xi0[0]), float(xi0[1]), float(xi0[2])), res)
 
 

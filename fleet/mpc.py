@@ -185,6 +185,7 @@ class CondensedLtvMpc:
         self._lo_cum = self._l[nd : 2 * nd].reshape(Nc, nu)  # views: u~ box per move
         self._hi_cum = self._u[nd : 2 * nd].reshape(Nc, nu)
         self._g = np.zeros(self._nz)
+        self._hold = np.kron(self._move_mask[:, ::nu], np.eye(nu))  # (Np nu, nd): dU -> u~ - u~(k-1)
         self._theta = np.zeros((Np * nx, nd))
         self._f = np.zeros(Np * nx)
         self._kernel = kernels.build_qp if (kernels is not None and use_kernels) else None
@@ -320,18 +321,19 @@ class CondensedLtvMpc:
         s = self.settings
         nx, nu, Np, Nc, nd = s.nx, s.nu, s.horizon, s.control_horizon, self._nd
         H, g = self._H, self._g
-        if self._kernel is not None:  # the same two blocks below, in C
+        if self._kernel is not None:  # condense() in C
             theta, f = self._theta, self._f
-            self._kernel(A, B, c, xi0, u_prev, self._qbar, self._rbar, nx, nu, Np, Nc, theta, f, H, g)
+            self._kernel(A, B, c, xi0, u_prev, self._qbar, self._rbar, nx, nu, Np, Nc, theta, f, None, None)
         else:
             theta, f = self.condense(xi0, u_prev, A, B, c)
-            # cost: J = (Theta dU + f)' Qbar (Theta dU + f) + dU' Rbar dU + rho eps^2
-            qt = self._qbar[:, None] * theta
-            H[:nd, :nd] = theta.T @ qt
-            H[:nd, :nd] *= 2.0
-            H[self._diag] += 2.0 * self._rbar
-            g[:nd] = qt.T @ f
-            g[:nd] *= 2.0
+        # cost: J = (Theta dU + f)' Qbar (Theta dU + f) + dU' Rbar dU + rho eps^2
+        qt = self._qbar[:, None] * theta
+        Hd = H[:nd, :nd]
+        np.matmul(theta.T, qt, out=Hd)
+        Hd *= 2.0
+        H[self._diag] += 2.0 * self._rbar
+        np.matmul(qt.T, f, out=g[:nd])
+        g[:nd] *= 2.0
         # bounds
         lo, hi = self._l, self._u
         self._lo_cum[:] = u_lo - u_prev
@@ -347,7 +349,8 @@ class CondensedLtvMpc:
             Ad[r0 : r0 + Np, :nd] = theta[o::nx]
             hi[r0 : r0 + Np] = (y_hi[:, j] if y_hi is not None else np.inf) - f3[:, o]
             r0 += Np
-        if not (np.isfinite(H).all() and np.abs(H).max() < _H_MAX):
+        # H is PSD, so |H_ab| <= max diag; NaN fails the comparison too
+        if not (H[self._diag].max() < _H_MAX):
             # a model this ill-conditioned (rho -> 0 in the follower's) is not worth solving
             return self._failed("ill-conditioned model", u_prev, f)
         self._last = (theta, f)
@@ -362,9 +365,9 @@ class CondensedLtvMpc:
             du = np.zeros((Nc, nu))
             slack = math.nan
             y = f
-        u_tilde = u_prev + np.cumsum(du, axis=0)
-        if Np > Nc:
-            u_tilde = np.vstack([u_tilde, np.repeat(u_tilde[-1:], Np - Nc, axis=0)])
+        # u~(k+i) = u~(k-1) + sum_{l <= min(i, Nc-1)} du(l), as one matmul with the hold matrix
+        u_tilde = (self._hold @ du.reshape(-1)).reshape(Np, nu)
+        u_tilde += u_prev
         return MpcResult(
             ok=ok,
             status=status,
