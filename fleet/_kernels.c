@@ -56,6 +56,7 @@ static inline double wrap(double a) {
     const double two_pi = 2.0 * M_PI;
     double m = fmod(a + M_PI, two_pi);
     if (m < 0.0) m += two_pi;
+    if (m >= two_pi) m = 0.0; /* the add can round up to 2 pi: fold back to -pi */
     return m - M_PI;
 }
 

@@ -172,7 +172,8 @@ class LeaderController(_Base):
         T = self.params.period_s
         if self._kern is not None:  # the numpy below, in C
             A, B, c = self._model_buffers()
-            self._kern.leader_model(np.array(pose), ref, nom, T, xi0, u_r, A, B, c)
+            ref = np.ascontiguousarray(ref, dtype=float)
+            self._kern.leader_model(np.array(pose, dtype=float), ref, nom, T, xi0, u_r, A, B, c)
             return A, B, c
         xs, ys, ths = rollout(*pose, nom[:, 0], nom[:, 1], T)
         dth = np.diff(ths - ref[:, 2])
@@ -308,7 +309,7 @@ class FollowerController(_Base):
         if self._kern is not None:  # the numpy below, in C
             A, B, c = self._model_buffers()
             self._kern.follower_model(
-                np.array(pose), np.array(parent_pose), v_l, w_l, nom, T, slot.rho_m, slot.psi_rad,
+                np.array(pose, dtype=float), np.array(parent_pose, dtype=float), v_l, w_l, nom, T, slot.rho_m, slot.psi_rad,
                 slot.beta_rad, xi0, u_r, RHO_FLOOR_M, A, B, c,
             )
             return A, B, c

@@ -48,7 +48,9 @@ class InputLimits:
         return np.array([self.v_max, self.w_max])
 
     def clip(self, v: float, w: float) -> tuple[float, float]:
-        """The command saturated into the box."""
+        """The command saturated into the box; NaN (never a command) becomes 0, i.e. stop."""
+        v = 0.0 if v != v else v
+        w = 0.0 if w != w else w
         return (min(max(v, self.v_min), self.v_max), min(max(w, self.w_min), self.w_max))
 
     def exceeds(self, v: float, w: float, tol: float = 1e-6) -> bool:
@@ -102,10 +104,12 @@ def rollout(
 
 
 def wrap_angle(a: float) -> float:
-    """Wrap to [-pi, pi)."""
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
+    """Wrap to [-pi, pi) (the remainder can round up to 2 pi just below -pi: fold that back)."""
+    r = (a + math.pi) % (2.0 * math.pi) - math.pi
+    return -math.pi if r >= math.pi else r
 
 
 def wrap_angles(a: np.ndarray) -> np.ndarray:
     """Vectorised wrap to [-pi, pi)."""
-    return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
+    r = (np.asarray(a, dtype=float) + np.pi) % (2.0 * np.pi) - np.pi
+    return np.where(r >= np.pi, -np.pi, r)

@@ -321,8 +321,10 @@ class CondensedLtvMpc:
         s = self.settings
         nx, nu, Np, Nc, nd = s.nx, s.nu, s.horizon, s.control_horizon, self._nd
         H, g = self._H, self._g
-        if self._kernel is not None:  # condense() in C
+        if self._kernel is not None:  # condense() in C, which wants C-contiguous float64
             theta, f = self._theta, self._f
+            A, B, xi0, u_prev = (np.ascontiguousarray(x, dtype=float) for x in (A, B, xi0, u_prev))
+            c = None if c is None else np.ascontiguousarray(c, dtype=float)
             self._kernel(A, B, c, xi0, u_prev, self._qbar, self._rbar, nx, nu, Np, Nc, theta, f, None, None)
         else:
             theta, f = self.condense(xi0, u_prev, A, B, c)

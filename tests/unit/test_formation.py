@@ -162,7 +162,7 @@ def test_formation_rates_integrate_to_ground_truth(leader, rho0, psi0, th_f, coe
     h, n = 2.5e-3, 2000
     worst = 0.0
     worst6 = 0.0
-    min_rho = math.inf
+    rho_lo, rho_hi = math.inf, 0.0
     for k in range(n):
         t = k * h
         poses = _rk4(_poses_rate, poses, t, h, coef)
@@ -170,16 +170,16 @@ def test_formation_rates_integrate_to_ground_truth(leader, rho0, psi0, th_f, coe
         if worst6 < 1.0:  # stop following the wrong convention once it has clearly diverged
             form6 = _rk4(_form_rate, form6, t, h, coef)
         meas = formation_state(poses[:3], poses[3:])
-        min_rho = min(min_rho, meas[0])
         worst = max(worst, abs(meas[0] - form[0]), _angle_diff(meas[1], form[1]), _angle_diff(meas[2], form[2]))
         meas6 = _eq6_psi(poses[:3], poses[3:])
         worst6 = max(worst6, abs(meas[0] - form6[0]), _angle_diff(meas6, form6[1]))
-    assume(min_rho > 0.3)  # eq. 14 is singular at rho = 0; keep psi' = O(1/rho) tame
+        rho_lo, rho_hi = min(rho_lo, meas[0]), max(rho_hi, meas[0])
+    assume(rho_lo > 0.3)  # eq. 14 is singular at rho = 0; keep psi' = O(1/rho) tame
     assert worst < 1e-6
-    # the check has teeth: the same integration under eq. 6's convention (psi off by pi) drifts
-    moved = any(abs(c) > 0.05 for c in (coef[0], coef[1], coef[8], coef[9]))
-    if moved:
-        assert worst6 > 1e-3
+    # the check has teeth: the same integration under eq. 6's convention (psi off by pi, so
+    # rho' changes sign) drifts whenever the distance actually changed
+    if rho_hi - rho_lo > 0.05:
+        assert worst6 > 1e-2
 
 
 def test_formation_rates_golden_values() -> None:
@@ -243,7 +243,7 @@ def test_jacobians_match_central_differences(p) -> None:
 def test_jacobians_golden_point() -> None:
     # rho = 2, psi = pi/2, beta = 0, v_l = 1, v_f = 0.5 (hand-evaluated NOTES.md entries)
     A, B = formation_jacobians(2.0, math.pi / 2, 0.0, 1.0, 0.5)
-    want_A = np.array([[0.5, 0.5, -0.5], [-0.125, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    want_A = np.array([[0.0, 0.5, -0.5], [-0.125, 0.0, 0.0], [0.0, 0.0, 0.0]])
     want_B = np.array([[0.0, 0.0], [-0.5, 0.0], [0.0, -1.0]])
     np.testing.assert_allclose(A, want_A, atol=1e-15)
     np.testing.assert_allclose(B, want_B, atol=1e-15)

@@ -175,13 +175,6 @@ def test_wrap_angle_golden_values() -> None:
 _BELOW_MINUS_PI = float(np.nextafter(-math.pi, -math.inf))  # -3.1415926535897936
 
 
-@pytest.mark.xfail(
-    reason=(
-        "wrap_angle/wrap_angles return +pi (outside [-pi, pi)) for the float just below -pi: "
-        "(a + pi) = -4.4e-16 and (-4.4e-16) % (2 pi) rounds to exactly 2 pi"
-    ),
-    strict=True,
-)
 def test_wrap_angle_just_below_minus_pi() -> None:
     r = wrap_angle(_BELOW_MINUS_PI)
     rv = float(wrap_angles(np.array([_BELOW_MINUS_PI]))[0])
