@@ -129,6 +129,8 @@ class CondensedLtvMpc:
         self._sel = np.tile(np.arange(nu), Nc)  # column j of move l is input j
         self._qbar = np.tile(np.asarray(s.q, dtype=float), Np)  # diag of Q over the horizon
         self._qbar[-nx:] *= s.terminal_weight
+        self._qbar2 = 2.0 * self._qbar[:, None]
+        self._rbar2 = 2.0 * np.tile(np.asarray(s.r, dtype=float), Nc)
         self._rbar = np.tile(np.asarray(s.r, dtype=float), Nc)
         # per-step affine maps E_i: columns [:nd] the moves, column nd the constant
         self._E = np.zeros((Np, nx, nd + 1))
@@ -174,11 +176,14 @@ class CondensedLtvMpc:
         pc, pr = np.nonzero(p_pattern.T)
         self._P_gather = pr * self._nz + pc
         self._P_pattern = p_pattern
+        # where the move block's diagonal lands in Px (CSC order of the upper triangle)
+        flat = self._P_gather
+        self._P_diag = np.array([int(np.flatnonzero(flat == a * (self._nz + 1))[0]) for a in range(nd)])
         self._H = np.zeros((self._nz, self._nz))
         self._diag = np.diag_indices(nd)
         self._H[nd, nd] = 2.0 * s.slack_weight
-        self._l = np.full(m, -np.inf)
-        self._u = np.full(m, np.inf)
+        self._l = np.full(m, -_INF)  # OSQP's infinity, so the bounds go to it unclipped
+        self._u = np.full(m, _INF)
         du_max = np.tile(np.asarray(s.du_max, dtype=float), Nc)
         self._l[:nd], self._u[:nd] = -du_max, du_max
         self._l[m - 1] = 0.0
@@ -254,7 +259,7 @@ class CondensedLtvMpc:
             res = self._solver.solve(raise_error=False)
             info, x = res.info, res.x
         else:
-            ext.update_data_vec(q=q, l=np.maximum(lo, -_INF), u=np.minimum(hi, _INF))
+            ext.update_data_vec(q=q, l=lo, u=hi)  # bounds never hold more than +-_INF
             if ext.update_data_mat(P_x=Px, P_i=None, A_x=Ax, A_i=None) != 0:
                 # OSQP refused the new matrices (KKT not quasi-definite) and kept the old ones
                 return False, "matrix update refused", 0, 0.0, q
@@ -329,13 +334,10 @@ class CondensedLtvMpc:
         else:
             theta, f = self.condense(xi0, u_prev, A, B, c)
         # cost: J = (Theta dU + f)' Qbar (Theta dU + f) + dU' Rbar dU + rho eps^2
-        qt = self._qbar[:, None] * theta
+        qt = self._qbar2 * theta  # 2 Qbar Theta
         Hd = H[:nd, :nd]
-        np.matmul(theta.T, qt, out=Hd)
-        Hd *= 2.0
-        H[self._diag] += 2.0 * self._rbar
-        np.matmul(qt.T, f, out=g[:nd])
-        g[:nd] *= 2.0
+        np.matmul(theta.T, qt, out=Hd)  # 2 Theta' Qbar Theta; + 2 Rbar goes onto Px below
+        np.matmul(qt.T, f, out=g[:nd])  # 2 Theta' Qbar f
         # bounds
         lo, hi = self._l, self._u
         self._lo_cum[:] = u_lo - u_prev
@@ -345,18 +347,21 @@ class CondensedLtvMpc:
         f3 = f.reshape(Np, nx)
         for j, o in enumerate(s.soft_lower):
             Ad[r0 : r0 + Np, :nd] = theta[o::nx]
-            lo[r0 : r0 + Np] = (y_lo[:, j] if y_lo is not None else -np.inf) - f3[:, o]
+            lo[r0 : r0 + Np] = np.maximum((y_lo[:, j] if y_lo is not None else -_INF) - f3[:, o], -_INF)
             r0 += Np
         for j, o in enumerate(s.soft_upper):
             Ad[r0 : r0 + Np, :nd] = theta[o::nx]
-            hi[r0 : r0 + Np] = (y_hi[:, j] if y_hi is not None else np.inf) - f3[:, o]
+            hi[r0 : r0 + Np] = np.minimum((y_hi[:, j] if y_hi is not None else _INF) - f3[:, o], _INF)
             r0 += Np
         # H is PSD, so |H_ab| <= max diag; NaN fails the comparison too
-        if not (H[self._diag].max() < _H_MAX):
+        Px = H.ravel()[self._P_gather]
+        Px[self._P_diag] += self._rbar2
+        H[self._diag] = Px[self._P_diag]
+        # H is PSD, so |H_ab| <= max diag; NaN fails the comparison too
+        if not (Px.max() < _H_MAX):
             # a model this ill-conditioned (rho -> 0 in the follower's) is not worth solving
             return self._failed("ill-conditioned model", u_prev, f)
         self._last = (theta, f)
-        Px = H.ravel()[self._P_gather]
         Ax = Ad.ravel()[self._A_gather] if r0 > 2 * nd else None
         ok, status, iters, t_solve, z = self._osqp(g, lo, hi, Px, Ax)
         if ok:
