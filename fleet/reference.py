@@ -163,6 +163,8 @@ class ReferenceTrajectory:
         """Rows (x, y, theta, v, omega) for steps k .. k+n-1, clamped like :meth:`at`; (n, 5)."""
         if n < 0:
             raise PlanningError(f"n: expected >= 0, got {n}")
+        if 0 <= k and k + n <= len(self.t):  # inside the plan: a (read-only) view, no copy
+            return self._table[k : k + n]
         return np.take(self._table, np.clip(np.arange(k, k + n), 0, len(self.t)), axis=0)
 
 
