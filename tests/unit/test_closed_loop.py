@@ -43,11 +43,11 @@ def test_corrected_case1_settles_within_8_s(runs: dict[str, dict]) -> None:
         assert abs(r["final_error"]["rho_m"]) < 1e-3 and abs(r["final_error"]["psi_rad"]) < 1e-3
 
 
-def test_corrected_case2_settles(runs: dict[str, dict]) -> None:
-    # the target is 8 s; we reach 8.1-8.2 s (README: the open-loop optimum is 7.35 s)
+def test_corrected_case2_settles_within_8_s(runs: dict[str, dict]) -> None:
+    # tcr-3 settles at 7.95 s; the open-loop optimum arrives at 7.35 s (README)
     for r in followers(runs["paper-case2-corrected"]):
-        assert r["settle_s"] is not None and r["settle_s"] <= 8.5, r
-        assert abs(r["final_error"]["rho_m"]) < 1e-3 and abs(r["final_error"]["psi_rad"]) < 5e-3
+        assert r["settle_s"] is not None and r["settle_s"] <= 8.0, r
+        assert abs(r["final_error"]["rho_m"]) < 1e-3 and abs(r["final_error"]["psi_rad"]) < 1e-3
 
 
 def test_faithful_cases_fail_as_notes_md_says(runs: dict[str, dict]) -> None:
