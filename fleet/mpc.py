@@ -286,7 +286,7 @@ class CondensedLtvMpc:
         A: (nx, nx) frozen or (Np, nx, nx); B: (nx, nu) or (Np, nx, nu); c: None or (Np, nx).
         """
         s = self.settings
-        nx, nu, Np, Nc, nd = s.nx, s.nu, s.horizon, s.control_horizon, self._nd
+        nx, nu, Np, nd = s.nx, s.nu, s.horizon, self._nd
         A = np.broadcast_to(A, (Np, nx, nx))
         B = np.broadcast_to(B, (Np, nx, nu))
         E = self._E

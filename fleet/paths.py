@@ -28,6 +28,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 import numpy.typing as npt
 
+from fleet.checks import finite, nonnegative
 from fleet.errors import PlanningError
 
 __all__ = ["Path", "LinePath", "QuinticLaneChange", "PolylinePath"]
@@ -50,23 +51,6 @@ class Path(Protocol):
         ...
 
 
-def _finite(name: str, value: float) -> float:
-    try:
-        number = float(value)
-    except (TypeError, ValueError) as err:
-        raise PlanningError(f"{name}: expected a number, got {value!r}") from err
-    if not math.isfinite(number):
-        raise PlanningError(f"{name}: expected a finite number, got {number}")
-    return number
-
-
-def _nonnegative(name: str, value: float, *, strict: bool = False) -> float:
-    number = _finite(name, value)
-    if number < 0.0 or (strict and number == 0.0):
-        raise PlanningError(f"{name}: expected {'> 0' if strict else '>= 0'}, got {number}")
-    return number
-
-
 def _point(name: str, value: Sequence[float]) -> tuple[float, float]:
     try:
         n = len(value)
@@ -74,7 +58,7 @@ def _point(name: str, value: Sequence[float]) -> tuple[float, float]:
         raise PlanningError(f"{name}: expected an (x, y) pair, got {value!r}") from err
     if n != 2:
         raise PlanningError(f"{name}: expected an (x, y) pair, got {n} values")
-    return (_finite(f"{name}[0]", value[0]), _finite(f"{name}[1]", value[1]))
+    return (finite(f"{name}[0]", value[0]), finite(f"{name}[1]", value[1]))
 
 
 def _rotate(
@@ -108,11 +92,11 @@ class LinePath:
         if length > 0.0:
             direction = math.atan2(dy, dx)
         elif self.heading_rad is not None:
-            direction = _finite("heading_rad", self.heading_rad)
+            direction = finite("heading_rad", self.heading_rad)
         else:
             direction = 0.0
         if self.heading_rad is not None:
-            object.__setattr__(self, "heading_rad", _finite("heading_rad", self.heading_rad))
+            object.__setattr__(self, "heading_rad", finite("heading_rad", self.heading_rad))
         object.__setattr__(self, "start", start)
         object.__setattr__(self, "goal", goal)
         object.__setattr__(self, "length_m", length)
@@ -170,13 +154,13 @@ class QuinticLaneChange:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "start", _point("start", self.start))
-        object.__setattr__(self, "heading_rad", _finite("heading_rad", self.heading_rad))
-        L = _nonnegative("change_length_m", self.change_length_m, strict=True)
-        h = _finite("offset_m", self.offset_m)
+        object.__setattr__(self, "heading_rad", finite("heading_rad", self.heading_rad))
+        L = nonnegative("change_length_m", self.change_length_m, strict=True)
+        h = finite("offset_m", self.offset_m)
         object.__setattr__(self, "change_length_m", L)
         object.__setattr__(self, "offset_m", h)
-        object.__setattr__(self, "lead_in_m", _nonnegative("lead_in_m", self.lead_in_m))
-        object.__setattr__(self, "lead_out_m", _nonnegative("lead_out_m", self.lead_out_m))
+        object.__setattr__(self, "lead_in_m", nonnegative("lead_in_m", self.lead_in_m))
+        object.__setattr__(self, "lead_out_m", nonnegative("lead_out_m", self.lead_out_m))
 
         x_nodes = np.linspace(0.0, L, self._NODES)
         # ds/dx = sqrt(1 + y'^2); integrate it on each interval by Gauss-Legendre
@@ -266,7 +250,7 @@ class PolylinePath:
             raise PlanningError(f"points: expected at least 2 points, got {n}")
         pts = tuple(_point(f"points[{i}]", p) for i, p in enumerate(self.points))
         object.__setattr__(self, "points", pts)
-        R = _nonnegative("corner_radius_m", self.corner_radius_m, strict=n > 2)
+        R = nonnegative("corner_radius_m", self.corner_radius_m, strict=n > 2)
         object.__setattr__(self, "corner_radius_m", R)
 
         P = np.array(pts)

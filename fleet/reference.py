@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
+from fleet.checks import finite, nonnegative
 from fleet.errors import PlanningError
 from fleet.paths import Path
 from fleet.speed import SpeedProfile
@@ -31,19 +32,6 @@ __all__ = ["ReferenceTrajectory"]
 FloatArray = npt.NDArray[np.float64]
 Pose = tuple[float, float, float]
 State = tuple[float, float, float, float, float]
-
-
-def _checked(name: str, value: float, *, strict: bool) -> float:
-    try:
-        number = float(value)
-    except (TypeError, ValueError) as err:
-        raise PlanningError(f"{name}: expected a number, got {value!r}") from err
-    bound = "> 0" if strict else ">= 0"
-    if not math.isfinite(number):
-        raise PlanningError(f"{name}: expected a finite number {bound}, got {number}")
-    if number < 0.0 or (strict and number == 0.0):
-        raise PlanningError(f"{name}: expected {bound}, got {number}")
-    return number
 
 
 _ARRAYS = ("t", "s", "x", "y", "theta", "v", "omega", "kappa")
@@ -70,7 +58,7 @@ class ReferenceTrajectory:
     _table: FloatArray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "period_s", _checked("period_s", self.period_s, strict=True))
+        object.__setattr__(self, "period_s", nonnegative("period_s", self.period_s, strict=True))
         n = None
         for name in _ARRAYS:
             arr = np.array(getattr(self, name), dtype=float)  # a copy, so freezing it is safe
@@ -108,9 +96,9 @@ class ReferenceTrajectory:
         the path start with v = 0. ``path.length_m`` and ``profile.distance_m`` must agree to
         ``length_tolerance_m``.
         """
-        period = _checked("period_s", period_s, strict=True)
-        delay = _checked("start_s", start_s, strict=False)
-        tol = _checked("length_tolerance_m", length_tolerance_m, strict=False)
+        period = nonnegative("period_s", period_s, strict=True)
+        delay = nonnegative("start_s", start_s, strict=False)
+        tol = nonnegative("length_tolerance_m", length_tolerance_m, strict=False)
         if not abs(path.length_m - profile.distance_m) <= tol:
             raise PlanningError(
                 f"profile.distance_m: expected path.length_m = {path.length_m:.9g} "
@@ -131,8 +119,8 @@ class ReferenceTrajectory:
         """``n`` samples standing still at ``pose`` = (x, y, theta) (a leader with no plan)."""
         if len(pose) != 3:
             raise PlanningError(f"pose: expected (x, y, theta), got {len(pose)} values")
-        x, y, theta = (_finite_pose(i, p) for i, p in enumerate(pose))
-        period = _checked("period_s", period_s, strict=True)
+        x, y, theta = (finite(f"pose[{i}]", p) for i, p in enumerate(pose))
+        period = nonnegative("period_s", period_s, strict=True)
         if int(n) != n or n < 1:
             raise PlanningError(f"n: expected an integer >= 1, got {n}")
         zeros = np.zeros(int(n))
@@ -166,13 +154,3 @@ class ReferenceTrajectory:
         if 0 <= k and k + n <= len(self.t):  # inside the plan: a (read-only) view, no copy
             return self._table[k : k + n]
         return np.take(self._table, np.clip(np.arange(k, k + n), 0, len(self.t)), axis=0)
-
-
-def _finite_pose(i: int, value: float) -> float:
-    try:
-        number = float(value)
-    except (TypeError, ValueError) as err:
-        raise PlanningError(f"pose[{i}]: expected a number, got {value!r}") from err
-    if not math.isfinite(number):
-        raise PlanningError(f"pose[{i}]: expected a finite number, got {number}")
-    return number

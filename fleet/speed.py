@@ -27,7 +27,8 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 import numpy.typing as npt
 
-from fleet.errors import PlanningError
+from fleet.checks import nonnegative
+
 
 __all__ = ["SpeedProfile", "Trapezoid", "SCurve"]
 
@@ -51,20 +52,6 @@ class SpeedProfile(Protocol):
     def sample(self, t: npt.ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
         """(s, v, a) at times ``t`` (s); arrays of the shape of ``t``."""
         ...
-
-
-def _checked(name: str, value: float, *, strict: bool) -> float:
-    """``value`` as a finite float that is > 0 (``strict``) or >= 0, else PlanningError."""
-    try:
-        number = float(value)
-    except (TypeError, ValueError) as err:
-        raise PlanningError(f"{name}: expected a number, got {value!r}") from err
-    bound = "> 0" if strict else ">= 0"
-    if not math.isfinite(number):
-        raise PlanningError(f"{name}: expected a finite number {bound}, got {number}")
-    if number < 0.0 or (strict and number == 0.0):
-        raise PlanningError(f"{name}: expected {bound}, got {number}")
-    return number
 
 
 def _at_rest_outside(
@@ -107,10 +94,10 @@ class Trapezoid:
     triangular: bool = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        S = _checked("distance_m", self.distance_m, strict=False)
-        v1 = _checked("cruise_mps", self.cruise_mps, strict=True)
-        a = _checked("accel_mps2", self.accel_mps2, strict=True)
-        d = a if self.decel_mps2 is None else _checked("decel_mps2", self.decel_mps2, strict=True)
+        S = nonnegative("distance_m", self.distance_m, strict=False)
+        v1 = nonnegative("cruise_mps", self.cruise_mps, strict=True)
+        a = nonnegative("accel_mps2", self.accel_mps2, strict=True)
+        d = a if self.decel_mps2 is None else nonnegative("decel_mps2", self.decel_mps2, strict=True)
 
         # Triangular when S < v1^2/(2a) + v1^2/(2d): the peak reachable on S,
         # S = vp^2/(2a) + vp^2/(2d)  =>  vp = sqrt(2 S a d / (a + d)), is below v1.
@@ -200,10 +187,10 @@ class SCurve:
     _knots: tuple[float, float, float, float] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        S = _checked("distance_m", self.distance_m, strict=False)
-        V = _checked("cruise_mps", self.cruise_mps, strict=True)
-        A = _checked("accel_mps2", self.accel_mps2, strict=True)
-        J = _checked("jerk_mps3", self.jerk_mps3, strict=True)
+        S = nonnegative("distance_m", self.distance_m, strict=False)
+        V = nonnegative("cruise_mps", self.cruise_mps, strict=True)
+        A = nonnegative("accel_mps2", self.accel_mps2, strict=True)
+        J = nonnegative("jerk_mps3", self.jerk_mps3, strict=True)
         v_knee = A * A / J  # smallest speed change that reaches the acceleration limit
 
         def accel_time(v: float) -> float:

@@ -12,7 +12,6 @@ from hypothesis import strategies as st
 
 from fleet.controllers import LINEARIZATIONS, ControllerParams, FollowerController, LeaderController
 from fleet.formation import Slot, desired_pose, formation_state
-from fleet.kernels import kernels
 from fleet.kinematics import InputLimits, rollout, step, wrap_angles
 
 T = 0.05

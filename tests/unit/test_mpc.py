@@ -13,7 +13,6 @@ from hypothesis import strategies as st
 
 from fleet.errors import ConfigError
 from fleet.mpc import CondensedLtvMpc, MpcSettings
-from fleet.kernels import kernels
 
 # ---------------------------------------------------------------- explicit loop (the reference model)
 
