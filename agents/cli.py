@@ -10,6 +10,15 @@ import sys
 COMMANDS: dict[str, tuple[str, str]] = {
     "sim": ("agents.sim_cmd", "simulate a scenario in one process (no network)"),
     "bench": ("agents.bench_cmd", "time the control step, the cvxpy baseline and a whole simulation"),
+    "agent": ("agents.agent", "run one robot's agent (Zenoh)"),
+    "supervisor": ("agents.supervisor", "run the fleet's supervisor (Zenoh)"),
+    "router": ("agents.router_cmd", "run a Zenoh router"),
+    "place": ("agents.request_cmd", "ask the supervisor to place a formation from a scenario"),
+    "recover": ("agents.request_cmd", "ask the supervisor to recover the formation (a scenario)"),
+    "stop": ("agents.request_cmd", "ask the supervisor to stop every robot (controlled stop)"),
+    "estop": ("agents.request_cmd", "fleet-wide emergency stop, latching until resume"),
+    "resume": ("agents.request_cmd", "release stop and e-stop"),
+    "status": ("agents.request_cmd", "the fleet's state as a table (--json)"),
 }
 
 
@@ -35,6 +44,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     module = importlib.import_module(COMMANDS[name][0])
     try:
+        if module.__name__ == "agents.request_cmd":
+            return int(module.main_for(name, rest))
         return int(module.main(rest))
     except KeyboardInterrupt:
         print("tcr: interrupted", file=sys.stderr)

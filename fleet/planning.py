@@ -9,6 +9,7 @@ from __future__ import annotations
 from fleet.paths import LinePath, Path, PolylinePath, QuinticLaneChange
 from fleet.reference import ReferenceTrajectory
 from fleet.scenario import (
+    Leader,
     LineSpec,
     PathSpec,
     PolylineSpec,
@@ -18,6 +19,7 @@ from fleet.scenario import (
     TrapezoidSpec,
 )
 from fleet.speed import SCurve, SpeedProfile, Trapezoid
+from protocols import messages as wire
 
 
 def build_path(start: tuple[float, float, float], spec: PathSpec) -> Path:
@@ -71,3 +73,56 @@ def plan_reference(
     """Path x speed profile, sampled at the control period."""
     p = build_path(start, path)
     return ReferenceTrajectory.plan(p, build_profile(p.length_m, speed), period_s, start_s=start_s)
+
+
+def reference_from_plan(plan: wire.Plan, period_s: float) -> ReferenceTrajectory:
+    """A leader plan as it arrives over the wire (protocols.messages.Plan) -> its reference."""
+    match plan.path:
+        case wire.LinePath(goal_xy=goal):
+            path: PathSpec = LineSpec(goal=(float(goal[0]), float(goal[1])))
+        case wire.QuinticPath():
+            q = plan.path
+            path = QuinticSpec(length_m=q.length_m, offset_m=q.offset_m, lead_in_m=q.lead_in_m, lead_out_m=q.lead_out_m)
+        case wire.PolylinePath():
+            pl = plan.path
+            path = PolylineSpec(points=[(float(a), float(b)) for a, b in pl.points], corner_radius_m=pl.corner_radius_m)
+        case _:
+            raise TypeError(f"unknown path {type(plan.path).__name__}")
+    match plan.speed:
+        case wire.TrapezoidSpeed():
+            sp = plan.speed
+            speed: SpeedSpec = TrapezoidSpec(cruise_mps=sp.cruise_mps, accel_mps2=sp.accel_mps2, decel_mps2=sp.decel_mps2)
+        case wire.SCurveSpeed():
+            sc = plan.speed
+            speed = SCurveSpec(cruise_mps=sc.cruise_mps, accel_mps2=sc.accel_mps2, jerk_mps3=sc.jerk_mps3)
+        case _:
+            raise TypeError(f"unknown speed {type(plan.speed).__name__}")
+    start = tuple(float(a) for a in plan.start_pose)
+    return plan_reference(start, path, speed, period_s, start_s=plan.start_delay_s)  # type: ignore[arg-type]
+
+
+def plan_from_scenario_leader(leader: Leader, plan_id: int = 0) -> wire.Plan:
+    """The wire plan of a scenario's leader (the inverse of reference_from_plan's conversion)."""
+    match leader.path:
+        case LineSpec(goal=goal):
+            path: object = wire.LinePath(goal_xy=(float(goal[0]), float(goal[1])))
+        case QuinticSpec():
+            q = leader.path
+            path = wire.QuinticPath(length_m=q.length_m, offset_m=q.offset_m, lead_in_m=q.lead_in_m, lead_out_m=q.lead_out_m)
+        case PolylineSpec():
+            pl = leader.path
+            path = wire.PolylinePath(points=[(float(a), float(b)) for a, b in pl.points], corner_radius_m=pl.corner_radius_m)
+    match leader.speed:
+        case TrapezoidSpec():
+            sp = leader.speed
+            speed: object = wire.TrapezoidSpeed(cruise_mps=sp.cruise_mps, accel_mps2=sp.accel_mps2, decel_mps2=sp.decel_mps2)
+        case SCurveSpec():
+            sc = leader.speed
+            speed = wire.SCurveSpeed(cruise_mps=sc.cruise_mps, accel_mps2=sc.accel_mps2, jerk_mps3=sc.jerk_mps3)
+    return wire.Plan(
+        plan_id=plan_id,
+        start_pose=tuple(float(a) for a in leader.pose),
+        path=path,
+        speed=speed,
+        start_delay_s=leader.start_s,
+    )

@@ -61,10 +61,10 @@ __all__ = [
 
 # --- constrained scalar types -------------------------------------------------------------------
 
-RobotId = Annotated[str, msgspec.Meta(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
+RobotId = Annotated[str, msgspec.Meta(pattern=r"\A[A-Za-z0-9_-]{1,64}\Z")]
 """A robot's id: it becomes part of Zenoh key expressions, so no ``*``, ``$``, ``/`` or spaces."""
 
-ScenarioName = Annotated[str, msgspec.Meta(pattern=r"^[a-z0-9][a-z0-9_.-]{0,63}$")]
+ScenarioName = Annotated[str, msgspec.Meta(pattern=r"\A[a-z0-9][a-z0-9_.-]{0,63}\Z")]
 
 Positive = Annotated[float, msgspec.Meta(gt=0)]
 NonNegative = Annotated[float, msgspec.Meta(ge=0)]
@@ -438,6 +438,13 @@ def _choices_at(path: str) -> tuple[Any, ...] | None:
     return None
 
 
+#: patterns as people read them (\A ... \Z: unlike $, \Z does not accept a trailing newline)
+_PATTERN_WORDS = {
+    r"\A[A-Za-z0-9_-]{1,64}\Z": "of 1-64 letters, digits, '-' or '_'",
+    r"\A[a-z0-9][a-z0-9_.-]{0,63}\Z": "of 1-64 lower-case letters, digits, '.', '-' or '_', starting with a letter or digit",
+}
+
+
 def _describe(err: msgspec.ValidationError) -> str:
     """``Expected `float` > 0.0 - at `$.a.b``` -> ``scenario.a.b: expected float > 0.0``."""
     message = str(err)
@@ -449,6 +456,8 @@ def _describe(err: msgspec.ValidationError) -> str:
         return f"{'scenario' + path[1:]}.{cause.field}: {_one_line(cause.detail)}"
     detail = detail.removeprefix("Object contains ").removeprefix("Object ")
     detail = _TYPE_NAME.sub(r"\1 \2", detail)
+    for pattern, words in _PATTERN_WORDS.items():
+        detail = detail.replace(f"matching regex {pattern!r}", words)
     if detail.startswith("Invalid") and (choices := _choices_at(path)):
         detail += " (expected one of " + ", ".join(repr(c) for c in choices) + ")"
     detail = detail[:1].lower() + detail[1:]

@@ -277,16 +277,15 @@ MALFORMED = {
     ),
     "robot id with a slash": (
         edit('id = "tcr-3"', 'id = "tcr/3"'),
-        "case.toml: scenario.followers[1].id: expected str matching regex"
-        " '^[A-Za-z0-9_-]{1,64}$'",
+        "case.toml: scenario.followers[1].id: expected str of 1-64 letters, digits, '-' or '_'",
     ),
     "robot id with a star": (
         edit('id = "tcr-1"', 'id = "tcr-*"'),
-        "case.toml: scenario.leader.id: expected str matching regex '^[A-Za-z0-9_-]{1,64}$'",
+        "case.toml: scenario.leader.id: expected str of 1-64 letters, digits, '-' or '_'",
     ),
     "bad scenario name": (
         edit('name = "paper-case1"', 'name = "Paper Case 1"'),
-        "case.toml: scenario.name: expected str matching regex '^[a-z0-9][a-z0-9_.-]{0,63}$'",
+        "case.toml: scenario.name: expected str of 1-64 lower-case letters, digits, '.', '-' or '_', starting with a letter or digit",
     ),
     "cruise above the v limit": (
         edit("cruise_mps = 0.3", "cruise_mps = 0.5"),

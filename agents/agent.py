@@ -1,0 +1,280 @@
+"""`tcr agent`: one robot's process. Publishes its pose every period, subscribes to its parent's
+pose, runs its own MPC (agents/core.py) and drives its base.
+
+Threads: Zenoh callbacks only decode and store (newest parent pose with its arrival time,
+commands and e-stops into the core's inbox, clock ticks into a queue); the control loop runs on
+the main thread, on a drift-free schedule in real time (deadline += T, overruns counted, never a
+busy spin) or once per tick in lock-step simulation.
+"""
+
+from __future__ import annotations
+
+import argparse
+import queue
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable
+
+import zenoh
+
+from agents.base import Base, SimBase
+from agents.console import error
+from agents.core import AgentConfig, AgentCore, StepReport
+from agents.zenoh_cfg import add_zenoh_flags, open_session
+from fleet.errors import TcrError
+from fleet.scenario import load_scenario
+from fleet.sim import controller_params
+from protocols import codec, keys
+from protocols import messages as m
+
+PROG = "tcr agent"
+STATUS_EVERY = 5  # periods between status publications (4 Hz at 20 Hz)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=PROG, description="Run one robot's agent.")
+    p.add_argument("--id", required=True, help="robot id (letters, digits, - and _)")
+    p.add_argument("--fleet", required=True, help="fleet name (the key prefix tcr/<fleet>/)")
+    p.add_argument("--scenario", default="paper-case1-corrected", help="scenario whose limits and MPC settings this robot uses")
+    p.add_argument("--pose", default=None, help="start pose x,y,theta of the simulated base (default: the scenario's, by id)")
+    p.add_argument("--base", default="sim", choices=("sim",), help="the base driver (serial drivers come later)")
+    p.add_argument("--clock", default="realtime", choices=("realtime", "lockstep"))
+    p.add_argument("--stale-periods", type=float, default=3.0, help="parent pose age (periods) that stops a follower")
+    p.add_argument("--max-seconds", type=float, default=0.0, help="exit after this long (0 = run until stopped)")
+    add_zenoh_flags(p)
+    return p
+
+
+def parse_pose(text: str) -> tuple[float, float, float]:
+    try:
+        x, y, th = (float(a) for a in text.split(","))
+    except ValueError as err:
+        raise TcrError(f"--pose: expected x,y,theta (three numbers), got {text!r}") from err
+    return x, y, th
+
+
+class AgentNode:
+    """The Zenoh side of one agent: keys, publishers, subscribers, the loop."""
+
+    def __init__(self, session: zenoh.Session, fleet: str, core: AgentCore, base: Base, lockstep: bool) -> None:
+        self.s = session
+        self.fleet = fleet
+        self.core = core
+        self.base = base
+        self.lockstep = lockstep
+        rid = core.cfg.robot_id
+        self.rid = rid
+        self.seq = 0
+        self.overruns = 0
+        self.rejected = 0
+        self.ticks: queue.Queue[int] = queue.Queue()
+        self._stop = threading.Event()
+        self._parent_sub: zenoh.Subscriber | None = None
+        self._parent_of_sub: str | None = None
+        self._pose_dec = codec.Decoder(m.Pose)
+        self._cmd_dec = codec.Decoder(m.Command)
+        self._estop_dec = codec.Decoder(m.EStop)
+        self._tick_dec = codec.Decoder(m.ClockTick)
+        self._tick_cv = threading.Condition()
+        self._pub_pose = session.declare_publisher(
+            keys.pose_key(fleet, rid), congestion_control=zenoh.CongestionControl.BLOCK, express=True
+        )
+        self._pub_status = session.declare_publisher(keys.status_key(fleet, rid))
+        self._pub_done = session.declare_publisher(
+            keys.step_done_key(fleet, rid), congestion_control=zenoh.CongestionControl.BLOCK, express=True
+        )
+        self._subs = [
+            session.declare_subscriber(keys.cmd_key(fleet, rid), self._on_cmd),
+            session.declare_subscriber(keys.estop_key(fleet), self._on_estop),
+        ]
+        if lockstep:
+            self._subs.append(session.declare_subscriber(keys.clock_key(fleet), self._on_tick))
+        self._queryable = session.declare_queryable(keys.status_key(fleet, rid), self._on_status_query)
+        self._token = session.liveliness().declare_token(keys.alive_key(fleet, rid))
+
+    # ------------------------------------------------------------------ callbacks: decode, store
+    def _on_cmd(self, sample: zenoh.Sample) -> None:
+        cmd = self._cmd_dec.try_decode(sample.payload.to_bytes())
+        if cmd is not None:
+            self.core.on_command(cmd)
+
+    def _on_estop(self, sample: zenoh.Sample) -> None:
+        e = self._estop_dec.try_decode(sample.payload.to_bytes())
+        if e is not None:
+            self.core.on_command(e)
+
+    def _on_parent(self, sample: zenoh.Sample) -> None:
+        pose = self._pose_dec.try_decode(sample.payload.to_bytes())
+        if pose is None:
+            return
+        arrival = pose.tick * self.core.cfg.period_s if self.lockstep else time.monotonic()
+        self.core.on_parent_pose(pose, arrival)
+        if self.lockstep:
+            with self._tick_cv:
+                self._tick_cv.notify_all()
+
+    def _on_tick(self, sample: zenoh.Sample) -> None:
+        t = self._tick_dec.try_decode(sample.payload.to_bytes())
+        if t is not None:
+            self.ticks.put(t.tick)
+
+    def _on_status_query(self, query: zenoh.Query) -> None:
+        query.reply(keys.status_key(self.fleet, self.rid), codec.encode(self.status()))
+
+    # ------------------------------------------------------------------ state
+    def status(self) -> m.Status:
+        c = self.core
+        rep = c.last
+        slot = None if c.slot is None else m.Slot(rho_m=c.slot.rho_m, psi_rad=c.slot.psi_rad, beta_rad=c.slot.beta_rad)
+        x, y, th = self.base.pose()
+        return m.Status(
+            robot_id=self.rid,
+            mode=rep.mode if rep.mode in ("idle", "leader", "follower", "stopping", "stopped", "estop") else "idle",
+            role=c.role if c.role in ("none", "leader", "follower") else "none",
+            parent_id=c.parent_id,
+            slot=slot,
+            plan_id=c.plan_id,
+            error=rep.error,
+            pose_age_s=rep.parent_age_s,
+            faults=sorted(c.faults),
+            rejected_messages=self.rejected_total(),
+            overruns=self.overruns,
+            commands_received=dict(c.commands_received),
+            stamp_ns=time.monotonic_ns(),
+            x_m=x,
+            y_m=y,
+            theta_rad=th,
+        )
+
+    def rejected_total(self) -> int:
+        return sum(d.rejected for d in (self._pose_dec, self._cmd_dec, self._estop_dec, self._tick_dec))
+
+    def _follow_parent(self) -> None:
+        """(Re)declare the parent pose subscriber when the parent changed (loop thread only)."""
+        want = self.core.parent_id if self.core.role == "follower" else None
+        if want == self._parent_of_sub:
+            return
+        if self._parent_sub is not None:
+            self._parent_sub.undeclare()
+            self._parent_sub = None
+        if want is not None:
+            self._parent_sub = self.s.declare_subscriber(keys.pose_key(self.fleet, want), self._on_parent)
+        self._parent_of_sub = want
+
+    # ------------------------------------------------------------------ one period
+    def period(self, now_s: float, tick: int = -1) -> StepReport:
+        pose, applied = self.base.pose(), self.base.applied()
+        self.seq += 1
+        self._pub_pose.put(
+            codec.encode(
+                m.Pose(
+                    robot_id=self.rid, seq=self.seq, stamp_ns=time.monotonic_ns(),
+                    x_m=pose[0], y_m=pose[1], theta_rad=pose[2],
+                    v_mps=applied[0], omega_radps=applied[1], quality="sim", tick=tick,
+                )
+            )
+        )
+        self._follow_parent()
+        if self.lockstep and self.core.role == "follower":
+            self._wait_parent_tick(tick)
+        rep = self.core.step(now_s, pose, applied)
+        self._follow_parent()  # a command applied in this step may have changed the parent
+        self.base.command(rep.v_mps, rep.omega_radps)
+        self.base.advance(self.core.cfg.period_s)
+        if self.seq % STATUS_EVERY == 0:
+            self._pub_status.put(codec.encode(self.status()))
+        return rep
+
+    def _wait_parent_tick(self, tick: int, timeout_s: float = 5.0) -> None:
+        deadline = time.monotonic() + timeout_s
+        with self._tick_cv:
+            while not self._stop.is_set():
+                p, _ = self.core.parent_pose()
+                if p is not None and p.tick >= tick:
+                    return
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    self.core.faults.add("parent_tick_timeout")
+                    return
+                self._tick_cv.wait(min(left, 0.05))
+
+    # ------------------------------------------------------------------ loops
+    def run_realtime(self, max_s: float, clock: Callable[[], float] = time.monotonic) -> None:
+        T = self.core.cfg.period_s
+        start = clock()
+        deadline = start
+        while not self._stop.is_set():
+            now = clock()
+            self.period(now)
+            deadline += T
+            late = clock() - deadline
+            if late > 0:
+                self.overruns += 1
+                deadline = clock()  # drop the missed periods instead of bursting to catch up
+            else:
+                self._stop.wait(-late)  # sleeps until the deadline; a stop wakes it
+            if max_s and clock() - start >= max_s:
+                break
+
+    def run_lockstep(self, max_s: float) -> None:
+        T = self.core.cfg.period_s
+        start = time.monotonic()
+        while not self._stop.is_set():
+            try:
+                tick = self.ticks.get(timeout=0.1)
+            except queue.Empty:
+                if max_s and time.monotonic() - start >= max_s:
+                    break
+                continue
+            self.period(tick * T, tick)
+            self._pub_done.put(codec.encode(m.StepDone(robot_id=self.rid, tick=tick)))
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def close(self) -> None:
+        self.base.command(0.0, 0.0)
+        for s in self._subs:
+            s.undeclare()
+        if self._parent_sub is not None:
+            self._parent_sub.undeclare()
+        self._queryable.undeclare()
+        self._token.undeclare()
+        self.base.close()
+
+
+def main(argv: list[str]) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        keys.validate_id("robot id", args.id)
+        keys.validate_id("fleet", args.fleet)
+        sc = load_scenario(args.scenario)
+        if args.pose is not None:
+            pose = parse_pose(args.pose)
+        else:
+            known = {sc.leader.id: sc.leader.pose} | {f.id: f.pose for f in sc.followers}
+            if args.id not in known:
+                raise TcrError(f"--pose: robot {args.id} is not in scenario {sc.name}; give its start pose")
+            pose = tuple(known[args.id])
+        lp, fp = controller_params(sc, "leader"), controller_params(sc, "follower")
+        cfg = AgentConfig(robot_id=args.id, leader_params=lp, follower_params=fp, stale_after_s=args.stale_periods * lp.period_s)
+        session = open_session(args)
+    except (TcrError, ValueError) as err:
+        return error(PROG, str(err))
+    core = AgentCore(cfg)
+    base = SimBase(pose, lp.limits)
+    node = AgentNode(session, args.fleet, core, base, lockstep=args.clock == "lockstep")
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: node.stop())
+    print(f"{PROG}: {args.id} in fleet {args.fleet} ({args.clock}) ready", file=sys.stderr, flush=True)
+    try:
+        if args.clock == "lockstep":
+            node.run_lockstep(args.max_seconds)
+        else:
+            node.run_realtime(args.max_seconds)
+    finally:
+        node.close()
+        session.close()
+    return 0

@@ -1,0 +1,204 @@
+"""What one robot agent decides each period, without any I/O (the Zenoh wiring is agents/agent.py).
+
+Inputs arrive from subscriber callbacks, which only store them (the newest parent pose with its
+arrival time on the receiver's monotonic clock; commands and e-stops in a queue). The control
+loop calls `step(now_s)` once per period: it applies queued commands, checks the parent pose's
+age, runs the leader MPC on the plan or the follower MPC on the slot, and returns the command for
+the base. Nothing here solves inside a callback, sleeps or reads a clock of its own.
+
+Modes: idle (no role: hold still), leader, follower, stopping (a controlled stop within the
+limits: stale parent, Stop command, or no role), stopped, estop (latched: zero until Resume).
+"""
+
+from __future__ import annotations
+
+import threading
+from collections import Counter, deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from fleet.controllers import Command as CtlCommand
+from fleet.controllers import ControllerParams, FollowerController, LeaderController
+from fleet.formation import Slot, formation_error, formation_state
+from fleet.kinematics import InputLimits, wrap_angle
+from fleet.planning import reference_from_plan
+from fleet.reference import ReferenceTrajectory
+from protocols import messages as m
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    robot_id: str
+    leader_params: ControllerParams
+    follower_params: ControllerParams
+    stale_after_s: float = 0.15  # 3 periods at 20 Hz: older parent poses stop the follower
+
+    @property
+    def period_s(self) -> float:
+        return self.leader_params.period_s
+
+    @property
+    def limits(self) -> InputLimits:
+        return self.leader_params.limits
+
+
+@dataclass
+class _Parent:
+    pose: m.Pose | None = None
+    arrival_s: float = float("-inf")
+
+
+@dataclass
+class StepReport:
+    """What the last step did, for the status message and the tests."""
+
+    mode: str
+    v_mps: float
+    omega_radps: float
+    error: tuple[float, float, float] | None = None
+    parent_age_s: float | None = None
+    ctl: CtlCommand | None = field(default=None, repr=False)
+
+
+class AgentCore:
+    def __init__(self, cfg: AgentConfig) -> None:
+        self.cfg = cfg
+        self._inbox: deque[m.Command | m.EStop] = deque()
+        self._lock = threading.Lock()
+        self._parent = _Parent()
+        self.role = "none"
+        self.parent_id: str | None = None
+        self.slot: Slot | None = None
+        self.plan_id: int | None = None
+        self._ref: ReferenceTrajectory | None = None
+        self._k = 0  # control steps since the plan began
+        self._leader: LeaderController | None = None
+        self._follower: FollowerController | None = None
+        self.stopped_by_command = False
+        self.estop = False
+        self.commands_received: Counter[str] = Counter()
+        self.faults: set[str] = set()
+        self.last = StepReport("idle", 0.0, 0.0)
+        self._out = (0.0, 0.0)
+
+    # ------------------------------------------------------------------ inputs (any thread)
+    def on_parent_pose(self, pose: m.Pose, arrival_s: float) -> None:
+        """Keep the newest pose of the current parent (called from the subscriber callback)."""
+        if pose.robot_id != self.parent_id:
+            return
+        with self._lock:
+            cur = self._parent.pose
+            if cur is None or pose.seq > cur.seq or pose.tick > cur.tick:
+                self._parent = _Parent(pose, arrival_s)
+
+    def parent_pose(self) -> tuple[m.Pose | None, float]:
+        with self._lock:
+            return self._parent.pose, self._parent.arrival_s
+
+    def on_command(self, cmd: m.Command | m.EStop) -> None:
+        self._inbox.append(cmd)
+
+    # ------------------------------------------------------------------ the period
+    def step(self, now_s: float, pose: tuple[float, float, float], applied: tuple[float, float]) -> StepReport:
+        """One control period at time now_s (the receiver's monotonic clock, or the tick time)."""
+        while self._inbox:
+            self._apply(self._inbox.popleft())
+        if self.estop:
+            return self._report("estop", 0.0, 0.0)
+        if self.stopped_by_command:
+            return self._stop_towards_zero("stopping" if self._moving() else "stopped")
+        if self.role == "leader" and self._ref is not None and self._leader is not None:
+            window = self._ref.window(self._k, self._leader.params.horizon + 1)
+            cmd = self._leader.step(pose, window, applied)
+            self._k += 1
+            xr, yr, thr, _, _ = self._ref.at(self._k - 1)
+            err = (pose[0] - xr, pose[1] - yr, wrap_angle(pose[2] - thr))
+            return self._report("leader", cmd.v_mps, cmd.omega_radps, err, None, cmd)
+        if self.role == "follower" and self._follower is not None and self.slot is not None:
+            ppose, arrival = self.parent_pose()
+            age = now_s - arrival
+            if ppose is None or age > self.cfg.stale_after_s:
+                self.faults.add("stale_parent")
+                rep = self._stop_towards_zero("stopping" if self._moving() else "stopped")
+                rep.parent_age_s = None if ppose is None else age
+                return rep
+            self.faults.discard("stale_parent")
+            par = (ppose.x_m, ppose.y_m, ppose.theta_rad)
+            cmd = self._follower.step(pose, par, (ppose.v_mps, ppose.omega_radps), applied)
+            err = formation_error(formation_state(par, pose), self.slot)
+            return self._report("follower", cmd.v_mps, cmd.omega_radps, err, age, cmd)
+        return self._stop_towards_zero("idle")
+
+    # ------------------------------------------------------------------ commands
+    def _apply(self, cmd: m.Command | m.EStop) -> None:
+        self.commands_received[type(cmd).__name__] += 1
+        match cmd:
+            case m.EStop(engaged=engaged):
+                self.estop = self.estop or engaged  # latching: only Resume releases it
+            case m.Resume():
+                self.estop = False
+                self.stopped_by_command = False
+                self.faults.discard("estop")
+            case m.Stop():
+                self.stopped_by_command = True
+            case m.Release():
+                self._set_role("none")
+            case m.AssignLeader(plan=plan) | m.ReplacePlan(plan=plan):
+                if self.role != "leader" or self._leader is None:
+                    self._set_role("leader")
+                    self._leader = LeaderController(self.cfg.leader_params)
+                self._ref = reference_from_plan(plan, self.cfg.period_s)
+                self.plan_id = plan.plan_id
+                self._k = 0
+            case m.AssignFollower(parent_id=parent, slot=s):
+                slot = Slot(s.rho_m, s.psi_rad, s.beta_rad)
+                if self.role == "follower" and self._follower is not None and self.parent_id == parent:
+                    self._follower.set_slot(slot)
+                else:
+                    self._set_role("follower")
+                    self._follower = FollowerController(self.cfg.follower_params, slot)
+                    with self._lock:
+                        self._parent = _Parent()
+                self.parent_id = parent
+                self.slot = slot
+            case _:
+                self.faults.add("unknown_command")
+
+    def _set_role(self, role: str) -> None:
+        self.role = role
+        self._leader = None
+        self._follower = None
+        self._ref = None
+        self.plan_id = None
+        self.parent_id = None
+        self.slot = None
+
+    # ------------------------------------------------------------------ helpers
+    def _moving(self) -> bool:
+        return self._out != (0.0, 0.0)
+
+    def _stop_towards_zero(self, mode: str) -> StepReport:
+        """A controlled stop: decelerate within the limits (stop category 1)."""
+        lim, T = self.cfg.limits, self.cfg.period_s
+        v, w = self._out
+        dv = min(abs(v), lim.accel_mps2 * T) if np.isfinite(lim.accel_mps2) else abs(v)
+        dw = min(abs(w), lim.alpha_radps2 * T) if np.isfinite(lim.alpha_radps2) else abs(w)
+        v = v - dv if v > 0 else v + dv
+        w = w - dw if w > 0 else w + dw
+        return self._report(mode, v, w)
+
+    def _report(
+        self,
+        mode: str,
+        v: float,
+        w: float,
+        err: tuple[float, float, float] | None = None,
+        age: float | None = None,
+        ctl: CtlCommand | None = None,
+    ) -> StepReport:
+        if ctl is not None and not ctl.result.ok:
+            self.faults.add("qp_failed")
+        self._out = (v, w)
+        self.last = StepReport(mode, v, w, err, age, ctl)
+        return self.last

@@ -1,0 +1,320 @@
+"""`tcr supervisor --fleet NAME`: membership, roles, placement and recovery, joins, one-shot
+requests from the command line (Zenoh queryables), and the lock-step clock.
+
+Membership is liveliness (tcr/<fleet>/alive/*, short lease). A placement takes a scenario: its
+followers get their slots, its leader its plan. A robot that appears while a formation is active
+and is not part of it joins: it gets the next free slot and the leader alone gets a new plan (the
+rest of its path at a speed the newcomer can catch up with); the followers already in the
+formation receive nothing. Every command sent is counted per robot, kind and phase, so this is
+checkable (`tcr status --json`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import signal
+import sys
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+
+import msgspec
+import zenoh
+
+from agents.console import error
+from agents.zenoh_cfg import add_zenoh_flags, open_session
+from fleet.errors import TcrError
+from fleet.planning import plan_from_scenario_leader
+from fleet.scenario import Scenario, parse_scenario
+from protocols import codec, keys
+from protocols import messages as m
+from protocols.errors import ProtocolError
+
+PROG = "tcr supervisor"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=PROG, description="Run the fleet's supervisor.")
+    p.add_argument("--fleet", required=True)
+    p.add_argument("--clock", default="realtime", choices=("realtime", "lockstep"))
+    p.add_argument("--join-speed-factor", type=float, default=0.5, help="leader cruise speed x this while a newcomer joins")
+    p.add_argument("--join-spacing-m", type=float, default=1.0, help="rho step from the last slot to a newcomer's")
+    p.add_argument("--max-seconds", type=float, default=0.0)
+    add_zenoh_flags(p)
+    return p
+
+
+@dataclass
+class Formation:
+    scenario: Scenario
+    leader: str
+    slots: dict[str, tuple[str, m.Slot]]  # follower -> (parent, slot)
+    phase: str  # "place", "recover", "join"
+    joined: list[str] = field(default_factory=list)
+    started_s: float = 0.0
+
+
+class Supervisor:
+    def __init__(self, session: zenoh.Session, fleet: str, lockstep: bool, join_speed_factor: float, join_spacing_m: float) -> None:
+        self.s = session
+        self.fleet = fleet
+        self.lockstep = lockstep
+        self.join_speed_factor = join_speed_factor
+        self.join_spacing_m = join_spacing_m
+        self.alive: set[str] = set()
+        self.lost: set[str] = set()
+        self.status: dict[str, m.Status] = {}
+        self.poses: dict[str, m.Pose] = {}
+        self.formation: Formation | None = None
+        self.sent: dict[str, Counter[str]] = {}  # robot -> "phase/Kind" -> count
+        self.estop = False
+        self._lock = threading.RLock()
+        self._cmd_id = 0
+        self._plan_id = 0
+        self._pubs: dict[str, zenoh.Publisher] = {}
+        self._pose_dec, self._status_dec, self._req_dec = codec.Decoder(m.Pose), codec.Decoder(m.Status), codec.Decoder(m.Request)
+        self._done_dec = codec.Decoder(m.StepDone)
+        self._estop_pub = session.declare_publisher(keys.estop_key(fleet), congestion_control=zenoh.CongestionControl.BLOCK)
+        self._clock_pub = session.declare_publisher(keys.clock_key(fleet), congestion_control=zenoh.CongestionControl.BLOCK)
+        self._done: dict[int, set[str]] = {}
+        self._done_cv = threading.Condition()
+        self.tick = -1
+        self._subs = [
+            session.liveliness().declare_subscriber(keys.all_alive(fleet), self._on_alive, history=True),
+            session.declare_subscriber(keys.all_status(fleet), self._on_status),
+            session.declare_subscriber(keys.all_poses(fleet), self._on_pose),
+            session.declare_subscriber(keys.all_step_done(fleet), self._on_done),
+        ]
+        self._queryables = [
+            session.declare_queryable(keys.supervisor_key(fleet, verb), self._on_request)
+            for verb in ("place", "recover", "stop", "estop", "resume", "status")
+        ]
+        self._joins: list[str] = []
+        self._stop = threading.Event()
+
+    # ------------------------------------------------------------------ callbacks
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        try:
+            _, rid = keys.parse_alive_key(str(sample.key_expr))
+        except ProtocolError:  # a foreign key under our prefix is ignored, not fatal
+            return
+        with self._lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                if rid not in self.alive:
+                    self.alive.add(rid)
+                    self.lost.discard(rid)
+                    f = self.formation
+                    if f is not None and rid != f.leader and rid not in f.slots:
+                        self._joins.append(rid)  # handled on the supervisor's own thread
+            else:
+                self.alive.discard(rid)
+                f = self.formation
+                if f is not None and (rid == f.leader or rid in f.slots):
+                    self.lost.add(rid)  # reported, never silently forgotten
+
+    def _on_status(self, sample: zenoh.Sample) -> None:
+        st = self._status_dec.try_decode(sample.payload.to_bytes())
+        if st is not None:
+            with self._lock:
+                self.status[st.robot_id] = st
+
+    def _on_pose(self, sample: zenoh.Sample) -> None:
+        p = self._pose_dec.try_decode(sample.payload.to_bytes())
+        if p is not None:
+            with self._lock:
+                self.poses[p.robot_id] = p
+
+    def _on_done(self, sample: zenoh.Sample) -> None:
+        d = self._done_dec.try_decode(sample.payload.to_bytes())
+        if d is not None:
+            with self._done_cv:
+                self._done.setdefault(d.tick, set()).add(d.robot_id)
+                self._done_cv.notify_all()
+
+    def _on_request(self, query: zenoh.Query) -> None:
+        payload = query.payload.to_bytes() if query.payload is not None else b""
+        req = self._req_dec.try_decode(payload)
+        if req is None:
+            reply = m.Reply(ok=False, message=f"bad request: {self._req_dec.last_error}")
+        else:
+            try:
+                reply = self.handle(req)
+            except (TcrError, ProtocolError) as err:
+                reply = m.Reply(ok=False, message=str(err))
+        query.reply(str(query.key_expr), codec.encode(reply))
+
+    # ------------------------------------------------------------------ requests
+    def handle(self, req: m.Request) -> m.Reply:
+        match req:
+            case m.PlaceRequest(scenario_toml=text):
+                return self.place(parse_scenario(text, source="place request"), "place")
+            case m.RecoverRequest(scenario_toml=text):
+                return self.place(parse_scenario(text, source="recover request"), "recover")
+            case m.StopRequest():
+                with self._lock:
+                    targets = sorted(self.alive)
+                for rid in targets:
+                    self.send(rid, m.Stop(cmd_id=self._next_cmd(), reason="operator stop"), "stop")
+                return m.Reply(ok=True, message=f"stop sent to {len(targets)} robots")
+            case m.EStopRequest(engaged=engaged, reason=reason):
+                self.estop = self.estop or engaged
+                self._estop_pub.put(codec.encode(m.EStop(engaged=engaged, reason=reason, issued_by="supervisor", stamp_ns=time.monotonic_ns())))
+                return m.Reply(ok=True, message="e-stop engaged (latched until resume)" if engaged else "e-stop message sent")
+            case m.ResumeRequest():
+                self.estop = False
+                with self._lock:
+                    targets = sorted(self.alive)
+                for rid in targets:
+                    self.send(rid, m.Resume(cmd_id=self._next_cmd()), "resume")
+                return m.Reply(ok=True, message=f"resume sent to {len(targets)} robots")
+            case m.StatusRequest():
+                return m.Reply(ok=True, message="status", data=self.snapshot())
+        return m.Reply(ok=False, message=f"unsupported request {type(req).__name__}")
+
+    def place(self, sc: Scenario, phase: str, wait_s: float = 10.0) -> m.Reply:
+        need = list(sc.robot_ids)
+        deadline = time.monotonic() + wait_s
+        while True:
+            with self._lock:
+                missing = [r for r in need if r not in self.alive]
+            if not missing or time.monotonic() > deadline:
+                break
+            time.sleep(0.02)
+        if missing:
+            return m.Reply(ok=False, message=f"robots not alive: {', '.join(missing)}")
+        slots = {f.id: (f.parent, m.Slot(rho_m=f.slot.rho_m, psi_rad=f.slot.psi_rad, beta_rad=f.slot.beta_rad)) for f in sc.followers}
+        with self._lock:
+            self.formation = Formation(sc, sc.leader.id, slots, phase, started_s=time.monotonic())
+        for rid, (parent, slot) in slots.items():
+            self.send(rid, m.AssignFollower(cmd_id=self._next_cmd(), parent_id=parent, slot=slot), phase)
+        self._plan_id += 1
+        self.send(sc.leader.id, m.AssignLeader(cmd_id=self._next_cmd(), plan=plan_from_scenario_leader(sc.leader, self._plan_id)), phase)
+        return m.Reply(ok=True, message=f"{phase}: {sc.name}, leader {sc.leader.id}, {len(slots)} followers", data={"plan_id": self._plan_id})
+
+    def join(self, rid: str) -> None:
+        """A newcomer gets the next free slot; the leader alone gets a new plan."""
+        f = self.formation
+        if f is None:
+            return
+        leader_kids = [(p, s) for (p, s) in f.slots.values() if p == f.leader]
+        if leader_kids:
+            last = max(leader_kids, key=lambda ps: ps[1].rho_m)[1]
+            slot = m.Slot(rho_m=last.rho_m + self.join_spacing_m, psi_rad=last.psi_rad, beta_rad=last.beta_rad)
+        else:
+            slot = m.Slot(rho_m=self.join_spacing_m, psi_rad=math.pi, beta_rad=0.0)
+        f.slots[rid] = (f.leader, slot)
+        f.joined.append(rid)
+        self.send(rid, m.AssignFollower(cmd_id=self._next_cmd(), parent_id=f.leader, slot=slot), "join")
+        self._plan_id += 1
+        self.send(f.leader, m.ReplacePlan(cmd_id=self._next_cmd(), plan=self._join_plan(f)), "join")
+
+    def _join_plan(self, f: Formation) -> m.Plan:
+        """The rest of the leader's path from where it is, at a speed a newcomer can catch up with."""
+        ld = f.scenario.leader
+        plan = plan_from_scenario_leader(ld, self._plan_id)
+        with self._lock:
+            p = self.poses.get(f.leader)
+        start = (p.x_m, p.y_m, p.theta_rad) if p is not None else tuple(ld.pose)
+        speed = plan.speed
+        slow = type(speed)(**{**{k: getattr(speed, k) for k in speed.__struct_fields__}, "cruise_mps": speed.cruise_mps * self.join_speed_factor})
+        path = plan.path
+        if isinstance(path, m.LinePath):
+            new_path: object = path  # a line to the same goal from the current pose
+        else:  # curved paths: head straight for the end of the original path
+            from fleet.planning import build_path
+
+            fp = build_path(tuple(ld.pose), ld.path)
+            ex, ey, _, _ = (float(a) for a in fp.sample(fp.length_m))
+            new_path = m.LinePath(goal_xy=(ex, ey))
+        return m.Plan(plan_id=self._plan_id, start_pose=start, path=new_path, speed=slow, start_delay_s=0.0)
+
+    def send(self, rid: str, cmd: m.Command, phase: str) -> None:
+        pub = self._pubs.get(rid)
+        if pub is None:
+            pub = self._pubs[rid] = self.s.declare_publisher(keys.cmd_key(self.fleet, rid), congestion_control=zenoh.CongestionControl.BLOCK)
+        with self._lock:
+            self.sent.setdefault(rid, Counter())[f"{phase}/{type(cmd).__name__}"] += 1
+        pub.put(codec.encode(cmd))
+
+    def _next_cmd(self) -> int:
+        self._cmd_id += 1
+        return self._cmd_id
+
+    def snapshot(self) -> dict:
+        with self._lock:
+            f = self.formation
+            return {
+                "fleet": self.fleet,
+                "alive": sorted(self.alive),
+                "lost": sorted(self.lost),
+                "estop": self.estop,
+                "tick": self.tick,
+                "formation": None if f is None else {
+                    "scenario": f.scenario.name, "phase": f.phase, "leader": f.leader,
+                    "followers": {r: {"parent": p, "rho_m": s.rho_m, "psi_rad": s.psi_rad, "beta_rad": s.beta_rad} for r, (p, s) in f.slots.items()},
+                    "joined": list(f.joined),
+                },
+                "robots": {rid: msgspec.to_builtins(st) for rid, st in self.status.items()},
+                "commands_sent": {rid: dict(c) for rid, c in self.sent.items()},
+            }
+
+    # ------------------------------------------------------------------ the supervisor's loop
+    def run(self, max_s: float, tick_limit: int = 0) -> None:
+        start = time.monotonic()
+        while not self._stop.is_set():
+            with self._lock:
+                joins, self._joins = self._joins, []
+            for rid in joins:
+                self.join(rid)
+            if self.lockstep and self.formation is not None:
+                self._tick_once()
+            else:
+                self._stop.wait(0.02)
+            if max_s and time.monotonic() - start >= max_s:
+                break
+
+    def _tick_once(self, timeout_s: float = 5.0) -> None:
+        f = self.formation
+        assert f is not None
+        members = {f.leader, *f.slots}
+        k = self.tick + 1
+        self._clock_pub.put(codec.encode(m.ClockTick(tick=k, period_s=f.scenario.period_s)))
+        deadline = time.monotonic() + timeout_s
+        with self._done_cv:
+            while not members <= self._done.get(k, set()):
+                left = deadline - time.monotonic()
+                if left <= 0 or self._stop.is_set():
+                    return  # reported via status (tick does not advance); retried next loop
+                self._done_cv.wait(min(left, 0.05))
+            self._done.pop(k, None)
+        self.tick = k
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def close(self) -> None:
+        for q in self._queryables:
+            q.undeclare()
+        for s in self._subs:
+            s.undeclare()
+
+
+def main(argv: list[str]) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        keys.validate_id("fleet", args.fleet)
+        session = open_session(args)
+    except (TcrError, ValueError) as err:
+        return error(PROG, str(err))
+    sup = Supervisor(session, args.fleet, args.clock == "lockstep", args.join_speed_factor, args.join_spacing_m)
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: sup.stop())
+    print(f"{PROG}: fleet {args.fleet} ({args.clock}) ready", file=sys.stderr, flush=True)
+    try:
+        sup.run(args.max_seconds)
+    finally:
+        sup.close()
+        session.close()
+    return 0
