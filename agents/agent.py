@@ -12,9 +12,11 @@ from __future__ import annotations
 import argparse
 import queue
 import signal
+import statistics
 import sys
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 
 import zenoh
@@ -78,6 +80,7 @@ class AgentNode:
         self._estop_dec = codec.Decoder(m.EStop)
         self._tick_dec = codec.Decoder(m.ClockTick)
         self._tick_cv = threading.Condition()
+        self._latency_us: deque[float] = deque(maxlen=2000)
         self._pub_pose = session.declare_publisher(
             keys.pose_key(fleet, rid), congestion_control=zenoh.CongestionControl.BLOCK, express=True
         )
@@ -109,7 +112,11 @@ class AgentNode:
         pose = self._pose_dec.try_decode(sample.payload.to_bytes())
         if pose is None:
             return
-        arrival = pose.tick * self.core.cfg.period_s if self.lockstep else time.monotonic()
+        now_ns = time.monotonic_ns()
+        # one-way latency: both stamps are this host's CLOCK_MONOTONIC, so only meaningful when
+        # parent and follower share a machine (the loopback fleet); staleness never uses it
+        self._latency_us.append((now_ns - pose.stamp_ns) / 1e3)
+        arrival = pose.tick * self.core.cfg.period_s if self.lockstep else now_ns / 1e9
         self.core.on_parent_pose(pose, arrival)
         if self.lockstep:
             with self._tick_cv:
@@ -129,6 +136,9 @@ class AgentNode:
         rep = c.last
         slot = None if c.slot is None else m.Slot(rho_m=c.slot.rho_m, psi_rad=c.slot.psi_rad, beta_rad=c.slot.beta_rad)
         x, y, th = self.base.pose()
+        lat = sorted(self._latency_us)
+        p50 = statistics.median(lat) if lat else None
+        p99 = lat[min(len(lat) - 1, int(0.99 * len(lat)))] if lat else None
         return m.Status(
             robot_id=self.rid,
             mode=rep.mode if rep.mode in ("idle", "leader", "follower", "stopping", "stopped", "estop") else "idle",
@@ -146,6 +156,8 @@ class AgentNode:
             x_m=x,
             y_m=y,
             theta_rad=th,
+            latency_p50_us=None if p50 is None else max(0.0, p50),
+            latency_p99_us=None if p99 is None else max(0.0, p99),
         )
 
     def rejected_total(self) -> int:

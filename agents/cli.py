@@ -8,6 +8,7 @@ import sys
 
 #: subcommand -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
+    "demo": ("agents.demo", "the main job: a loopback fleet places, takes a joiner, recovers"),
     "sim": ("agents.sim_cmd", "simulate a scenario in one process (no network)"),
     "bench": ("agents.bench_cmd", "time the control step, the cvxpy baseline and a whole simulation"),
     "agent": ("agents.agent", "run one robot's agent (Zenoh)"),

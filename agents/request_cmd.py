@@ -4,8 +4,8 @@ resume, status. Each exits non-zero with one line when no supervisor answers."""
 from __future__ import annotations
 
 import argparse
-import json
 import sys
+import time
 from pathlib import Path
 
 import zenoh
@@ -35,16 +35,32 @@ def build_parser(verb: str) -> argparse.ArgumentParser:
 
 
 def ask(session: zenoh.Session, fleet: str, verb: str, req: m.Request, timeout_s: float) -> m.Reply:
-    """Send one request; the supervisor's reply, or TcrError when nobody answers."""
+    """Send one request; the supervisor's reply, or TcrError when nobody answers.
+
+    A fresh session needs a moment to learn the supervisor's queryable, and until then a query
+    comes back empty at once with nothing executed, so empty results are retried; an error reply
+    (e.g. the query's own timeout) is final.
+    """
     dec = codec.Decoder(m.Reply)
-    replies = session.get(keys.supervisor_key(fleet, verb), payload=codec.encode(req), timeout=timeout_s)
-    for r in replies:
-        if r.ok is None:
-            continue
-        rep = dec.try_decode(r.ok.payload.to_bytes())
-        if rep is not None:
-            return rep
-    raise TcrError(f"no supervisor answered on {keys.supervisor_key(fleet, verb)} within {timeout_s:g} s")
+    key = keys.supervisor_key(fleet, verb)
+    deadline = time.monotonic() + timeout_s
+    payload = codec.encode(req)
+    while True:
+        left = deadline - time.monotonic()
+        if left <= 0:
+            break
+        replies = list(session.get(key, payload=payload, timeout=left))
+        for r in replies:
+            if r.ok is not None:
+                rep = dec.try_decode(r.ok.payload.to_bytes())
+                if rep is not None:
+                    return rep
+                raise TcrError(f"bad reply on {key}: {dec.last_error}")
+        if replies:
+            err = replies[0].err
+            raise TcrError(f"no supervisor answered on {key}: {err.payload.to_bytes().decode(errors='replace')}")
+        time.sleep(0.05)
+    raise TcrError(f"no supervisor answered on {key} within {timeout_s:g} s")
 
 
 def request_for(verb: str, args: argparse.Namespace) -> m.Request:

@@ -1,0 +1,350 @@
+"""`tcr demo`: the main job on embedded defaults. A loopback fleet (a Zenoh router on an ephemeral
+127.0.0.1 port, multicast scouting off), one agent process per robot on simulated bases, the
+supervisor; it places a formation, brings one more robot in mid-run by joining, recovers the
+formation, shows progress, prints a summary, writes its recording and figures to a folder it
+names, stops every process it started (by pid) and exits 0 only if everything converged.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from agents.console import error, table, write_json
+from agents.request_cmd import ask
+from agents.zenoh_cfg import free_tcp_port, open_session
+from fleet.errors import TcrError
+from fleet.formation import Slot, formation_error, formation_state
+from fleet.metrics import SETTLE_PSI_RAD, SETTLE_RHO_M, settle_time
+from fleet.scenario import load_scenario
+from protocols import codec, keys
+from protocols import messages as m
+
+PROG = "tcr demo"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=PROG, description="Run a loopback fleet: place, join, recover.")
+    p.add_argument("--place", default="demo-place", help="placement scenario (file or shipped name)")
+    p.add_argument("--recover", default="demo-recover", help="recovery scenario")
+    p.add_argument("--joiner", default="tcr-4", help="id of the robot that joins mid-placement")
+    p.add_argument("--joiner-pose", default="-3,0,0", help="its start pose x,y,theta")
+    p.add_argument("--join-after-s", type=float, default=3.0, help="start the joiner this long into the placement")
+    p.add_argument("--phase-timeout-s", type=float, default=60.0)
+    p.add_argument("--hold-s", type=float, default=3.0, help="a phase ends when every follower stayed settled this long")
+    p.add_argument("--out", default=None, help="folder for the recording and figures (default runs/demo-<time>)")
+    p.add_argument("--json", metavar="OUT", help="write the summary as JSON")
+    p.add_argument("-q", "--quiet", action="store_true")
+    return p
+
+
+@dataclass
+class Recording:
+    """Every pose the demo's own session saw, by robot: (t_s, x, y, theta, v, w)."""
+
+    t0: float
+    rows: dict[str, list[tuple[float, ...]]] = field(default_factory=dict)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def add(self, p: m.Pose) -> None:
+        with self.lock:
+            self.rows.setdefault(p.robot_id, []).append(
+                (time.monotonic() - self.t0, p.x_m, p.y_m, p.theta_rad, p.v_mps, p.omega_radps)
+            )
+
+    def array(self, rid: str) -> np.ndarray:
+        with self.lock:
+            return np.array(self.rows.get(rid, []), dtype=float).reshape(-1, 6)
+
+
+class Fleet:
+    """The processes the demo started, stopped by pid whatever happens."""
+
+    def __init__(self, log_dir: Path) -> None:
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.log_dir = log_dir
+
+    def start(self, name: str, *args: str) -> None:
+        log = open(self.log_dir / f"{name}.log", "w")
+        self.procs[name] = subprocess.Popen(
+            [sys.executable, "-m", "agents.cli", *args], stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
+        )
+
+    def stop_all(self, grace_s: float = 5.0) -> None:
+        for p in self.procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + grace_s
+        for p in self.procs.values():
+            try:
+                p.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+    def dead(self) -> list[str]:
+        return [n for n, p in self.procs.items() if p.poll() is not None]
+
+
+class Hold:
+    """True once a condition has held, on consecutive checks, for hold_s."""
+
+    def __init__(self, hold_s: float) -> None:
+        self.hold_s = hold_s
+        self.since: float | None = None
+
+    def update(self, ok: bool) -> bool:
+        now = time.monotonic()
+        if not ok:
+            self.since = None
+            return False
+        if self.since is None:
+            self.since = now
+        return now - self.since >= self.hold_s
+
+
+def wait_port(port: int, deadline_s: float) -> None:
+    end = time.monotonic() + deadline_s
+    while time.monotonic() < end:
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.05)
+    raise TcrError(f"the router did not open 127.0.0.1:{port} within {deadline_s:g} s")
+
+
+def main(argv: list[str]) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        place, recover = load_scenario(args.place), load_scenario(args.recover)
+        keys.validate_id("robot id", args.joiner)
+        jx, jy, jth = (float(a) for a in args.joiner_pose.split(","))
+    except (TcrError, ValueError) as err:
+        return error(PROG, str(err))
+    out = Path(args.out or f"runs/demo-{time.strftime('%Y%m%d-%H%M%S')}")
+    (out / "logs").mkdir(parents=True, exist_ok=True)
+    fleet_name = f"demo-{os.getpid()}"
+    port = free_tcp_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    procs = Fleet(out / "logs")
+    say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=sys.stderr, flush=True))
+    session: zenoh.Session | None = None
+    try:
+        say(f"{PROG}: fleet {fleet_name} on {endpoint}, output in {out}/")
+        procs.start("router", "router", "--listen", endpoint)
+        wait_port(port, 10.0)
+        procs.start("supervisor", "supervisor", "--fleet", fleet_name, "--connect", endpoint)
+        for rid in place.robot_ids:
+            procs.start(rid, "agent", "--id", rid, "--fleet", fleet_name, "--scenario", args.place, "--connect", endpoint)
+        ns = argparse.Namespace(connect=[endpoint], listen=["tcp/127.0.0.1:0"], mode="peer", zenoh_config=None, lease_ms=1000, _default_listen="tcp/127.0.0.1:0")
+        session = open_session(ns)  # after the first processes; later ones are fresh exec'd children
+        rec = Recording(time.monotonic())
+        dec = codec.Decoder(m.Pose)
+        sub = session.declare_subscriber(keys.all_poses(fleet_name), lambda s: (p := dec.try_decode(s.payload.to_bytes())) and rec.add(p))
+        wait_alive(session, fleet_name, set(place.robot_ids), 30.0, procs)
+        summary: dict = {"fleet": fleet_name, "output": str(out), "phases": {}}
+        # --- placement, with a join mid-run
+        t_place = time.monotonic() - rec.t0
+        rep = ask(session, fleet_name, "place", m.PlaceRequest(scenario_toml=scenario_text(args.place)), 15.0)
+        if not rep.ok:
+            raise TcrError(f"place: {rep.message}")
+        say(f"{PROG}: {rep.message}")
+        joined_at = None
+        hold = Hold(args.hold_s)
+        members = {f.id: (f.parent, f.slot) for f in place.followers}
+        t_end = time.monotonic() + args.phase_timeout_s
+        while time.monotonic() < t_end:
+            now = time.monotonic() - rec.t0
+            if joined_at is None and now - t_place >= args.join_after_s:
+                procs.start(args.joiner, "agent", "--id", args.joiner, "--fleet", fleet_name, "--scenario", args.place,
+                            f"--pose={jx},{jy},{jth}", "--connect", endpoint)
+                joined_at = now
+                say(f"{PROG}: {args.joiner} starts at ({jx:g}, {jy:g}) and joins")
+            snap = ask(session, fleet_name, "status", m.StatusRequest(), 5.0).data
+            if joined_at is not None and args.joiner in (snap.get("formation") or {}).get("followers", {}):
+                fj = snap["formation"]["followers"][args.joiner]
+                members[args.joiner] = (fj["parent"], m.Slot(rho_m=fj["rho_m"], psi_rad=fj["psi_rad"], beta_rad=fj["beta_rad"]))
+            progress(say, snap)
+            if hold.update(joined_at is not None and args.joiner in members and converged(snap, members)):
+                break
+            procs_dead = procs.dead()
+            if procs_dead:
+                raise TcrError(f"processes exited early: {', '.join(procs_dead)} (see {out}/logs)")
+            time.sleep(0.5)
+        t_place_end = time.monotonic() - rec.t0
+        summary["phases"]["place"] = phase_summary(rec, place.leader.id, members, t_place, t_place_end)
+        summary["phases"]["place"]["commands_sent"] = snap.get("commands_sent", {})
+        # --- recovery
+        t_rec = time.monotonic() - rec.t0
+        rep = ask(session, fleet_name, "recover", m.RecoverRequest(scenario_toml=scenario_text(args.recover)), 15.0)
+        if not rep.ok:
+            raise TcrError(f"recover: {rep.message}")
+        say(f"{PROG}: {rep.message}")
+        rmembers = {f.id: (f.parent, f.slot) for f in recover.followers}
+        hold = Hold(args.hold_s)
+        t_end = time.monotonic() + args.phase_timeout_s
+        while time.monotonic() < t_end:
+            snap = ask(session, fleet_name, "status", m.StatusRequest(), 5.0).data
+            progress(say, snap)
+            if hold.update(converged(snap, rmembers)):
+                break
+            time.sleep(0.5)
+        t_rec_end = time.monotonic() - rec.t0
+        summary["phases"]["recover"] = phase_summary(rec, recover.leader.id, rmembers, t_rec, t_rec_end)
+        summary["commands_sent"] = snap.get("commands_sent", {})
+        lat = [(r.get("latency_p50_us"), r.get("latency_p99_us")) for r in snap.get("robots", {}).values() if r.get("latency_p50_us") is not None]
+        summary["pose_latency_us"] = {"median_of_p50": float(np.median([a for a, _ in lat])) if lat else None,
+                                      "max_p99": float(max(b for _, b in lat)) if lat else None}
+        summary["joined"] = {"id": args.joiner, "started_s": joined_at,
+                             "settle_s": summary["phases"]["place"]["robots"].get(args.joiner, {}).get("settle_s")}
+        sub.undeclare()
+        write_recording(rec, out, place, recover)
+        ok = all(r["settle_s"] is not None for ph in summary["phases"].values() for r in ph["robots"].values() if r["role"] == "follower")
+        summary["converged"] = ok
+        print(render(summary))
+        write_json(out / "summary.json", summary)
+        if args.json:
+            write_json(args.json, summary)
+        return 0 if ok else 1
+    except (TcrError, zenoh.ZError) as err:
+        return error(PROG, str(err))
+    finally:
+        if session is not None:
+            session.close()
+        procs.stop_all()
+
+
+def scenario_text(name: str) -> str:
+    p = Path(name)
+    if p.is_file():
+        return p.read_text()
+    from importlib import resources
+
+    return (resources.files("fleet") / "scenarios" / f"{load_scenario(name).name}.toml").read_text()
+
+
+def wait_alive(session: zenoh.Session, fleet: str, want: set[str], deadline_s: float, procs: Fleet) -> None:
+    end = time.monotonic() + deadline_s
+    while time.monotonic() < end:
+        try:
+            snap = ask(session, fleet, "status", m.StatusRequest(), 2.0).data
+            if want <= set(snap.get("alive", [])):
+                return
+        except TcrError:
+            pass
+        if procs.dead():
+            raise TcrError(f"processes exited early: {', '.join(procs.dead())}")
+        time.sleep(0.2)
+    raise TcrError(f"robots not alive after {deadline_s:g} s: {', '.join(sorted(want))}")
+
+
+def converged(snap: dict, members: dict) -> bool:
+    """Every member follows its slot of this phase with errors inside the settling band."""
+    robots = snap.get("robots", {})
+    for rid, (parent, slot) in members.items():
+        st = robots.get(rid)
+        if not st or st.get("role") != "follower" or not st.get("error") or st.get("parent_id") != parent:
+            return False
+        if not st.get("slot") or abs(st["slot"]["rho_m"] - slot.rho_m) > 1e-9:
+            return False  # still the previous phase's status
+        e = st["error"]
+        if abs(e[0]) >= SETTLE_RHO_M or abs(e[1]) >= SETTLE_PSI_RAD:
+            return False
+    return True
+
+
+def progress(say, snap: dict) -> None:
+    parts = []
+    for rid, st in sorted(snap.get("robots", {}).items()):
+        e = st.get("error")
+        parts.append(f"{rid} {st.get('mode', '?')}" + ("" if not e else f" {e[0]:+.2f}/{e[1]:+.2f}"))
+    say("  " + " | ".join(parts))
+
+
+def phase_summary(rec: Recording, leader: str, members: dict, t0: float, t1: float) -> dict:
+    """Settling of each follower in [t0, t1] from the recorded poses (errors against its slot)."""
+    out: dict = {"start_s": t0, "end_s": t1, "robots": {leader: {"role": "leader", "settle_s": None}}}
+    for rid, (parent, slot) in members.items():
+        F, P = rec.array(rid), rec.array(parent)
+        sl = slot if isinstance(slot, Slot) else Slot(slot.rho_m, slot.psi_rad, slot.beta_rad)
+        sel = (F[:, 0] >= t0) & (F[:, 0] <= t1) if len(F) else np.zeros(0, bool)
+        Fs = F[sel]
+        if len(Fs) == 0 or len(P) == 0:
+            out["robots"][rid] = {"role": "follower", "settle_s": None, "final_error": None}
+            continue
+        # the parent's pose interpolated to each follower sample's time (both stamped on arrival
+        # here; poses are 50 ms apart, so the nearest one would be off by speed x 25 ms)
+        t = Fs[:, 0]
+        px = np.interp(t, P[:, 0], P[:, 1])
+        py = np.interp(t, P[:, 0], P[:, 2])
+        pth = np.interp(t, P[:, 0], np.unwrap(P[:, 3]))
+        errs = np.array([formation_error(formation_state((a, b, c), tuple(f[1:4])), sl) for a, b, c, f in zip(px, py, pth, Fs)])
+        inside = (np.abs(errs[:, 0]) < SETTLE_RHO_M) & (np.abs(errs[:, 1]) < SETTLE_PSI_RAD)
+        st = settle_time(Fs[:, 0] - t0, inside)
+        out["robots"][rid] = {"role": "follower", "parent": parent, "settle_s": st,
+                              "final_error": {"rho_m": float(errs[-1, 0]), "psi_rad": float(errs[-1, 1]), "beta_rad": float(errs[-1, 2])}}
+    return out
+
+
+def write_recording(rec: Recording, out: Path, *scenarios) -> None:
+    for rid in sorted(rec.rows):
+        A = rec.array(rid)
+        with open(out / f"{rid}.csv", "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(["t_s", "x_m", "y_m", "theta_rad", "v_mps", "omega_radps"])
+            w.writerows([[repr(float(v)) for v in row] for row in A])
+    try:
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+    except ImportError:
+        return
+    fig = Figure(figsize=(9, 4.5), dpi=120)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    for rid in sorted(rec.rows):
+        A = rec.array(rid)
+        if len(A):
+            ax.plot(A[:, 1], A[:, 2], label=rid)
+            ax.plot(A[0, 1], A[0, 2], "^", color=ax.lines[-1].get_color())
+            ax.plot(A[-1, 1], A[-1, 2], "*", ms=10, color=ax.lines[-1].get_color())
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title("tcr demo: placement, join, recovery (recorded poses)")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper left", fontsize=8)
+    fig.savefig(out / "trajectories.png")
+
+
+def render(s: dict) -> str:
+    rows = []
+    for phase, ph in s["phases"].items():
+        for rid, r in sorted(ph["robots"].items()):
+            if r["role"] != "follower":
+                continue
+            fe = r.get("final_error") or {}
+            rows.append([phase, rid, r.get("parent"), r["settle_s"] if r["settle_s"] is not None else "never",
+                         fe.get("rho_m"), fe.get("psi_rad")])
+    lines = [table(["phase", "robot", "parent", "settle_s", "final e_rho", "final e_psi"], rows)]
+    j = s["joined"]
+    lines.append(f"joined: {j['id']} started {j['started_s']:.1f} s, settled {j['settle_s']} s into the placement")
+    sent = s["commands_sent"]
+    lines.append("commands sent: " + "; ".join(f"{rid}: " + ", ".join(f"{k} x{v}" for k, v in sorted(c.items())) for rid, c in sorted(sent.items())))
+    lat = s["pose_latency_us"]
+    if lat["median_of_p50"] is not None:
+        lines.append(f"parent pose latency: median {lat['median_of_p50']:.0f} us, worst p99 {lat['max_p99']:.0f} us")
+    lines.append(("converged" if s["converged"] else "NOT converged") + f"; recording and figures in {s['output']}/")
+    return "\n".join(lines)
+
