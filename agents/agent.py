@@ -95,6 +95,8 @@ class AgentNode:
         if lockstep:
             self._subs.append(session.declare_subscriber(keys.clock_key(fleet), self._on_tick))
         self._queryable = session.declare_queryable(keys.status_key(fleet, rid), self._on_status_query)
+        self._last_pose: bytes | None = None
+        self._pose_queryable = session.declare_queryable(keys.pose_key(fleet, rid), self._on_pose_query)
         self._token = session.liveliness().declare_token(keys.alive_key(fleet, rid))
 
     # ------------------------------------------------------------------ callbacks: decode, store
@@ -129,6 +131,11 @@ class AgentNode:
 
     def _on_status_query(self, query: zenoh.Query) -> None:
         query.reply(keys.status_key(self.fleet, self.rid), codec.encode(self.status()))
+
+    def _on_pose_query(self, query: zenoh.Query) -> None:
+        last = self._last_pose
+        if last is not None:
+            query.reply(keys.pose_key(self.fleet, self.rid), last)
 
     # ------------------------------------------------------------------ state
     def status(self) -> m.Status:
@@ -179,15 +186,15 @@ class AgentNode:
     def period(self, now_s: float, tick: int = -1) -> StepReport:
         pose, applied = self.base.pose(), self.base.applied()
         self.seq += 1
-        self._pub_pose.put(
-            codec.encode(
-                m.Pose(
-                    robot_id=self.rid, seq=self.seq, stamp_ns=time.monotonic_ns(),
-                    x_m=pose[0], y_m=pose[1], theta_rad=pose[2],
-                    v_mps=applied[0], omega_radps=applied[1], quality="sim", tick=tick,
-                )
+        self._last_pose = codec.encode(
+            m.Pose(
+                robot_id=self.rid, seq=self.seq, stamp_ns=time.monotonic_ns(),
+                x_m=pose[0], y_m=pose[1], theta_rad=pose[2],
+                v_mps=applied[0], omega_radps=applied[1], quality="sim", tick=tick,
             )
         )
+        self._pub_pose.put(self._last_pose)
+        self.core.apply_pending()
         self._follow_parent()
         if self.lockstep and self.core.role == "follower":
             self._wait_parent_tick(tick)
@@ -200,17 +207,26 @@ class AgentNode:
         return rep
 
     def _wait_parent_tick(self, tick: int, timeout_s: float = 5.0) -> None:
+        """Lock-step: the parent's pose of this tick, from the subscription or, when a sample was
+        missed (a subscription only hears what is published after it is known), by asking the
+        parent's pose queryable."""
         deadline = time.monotonic() + timeout_s
-        with self._tick_cv:
-            while not self._stop.is_set():
+        ask_at = time.monotonic() + 0.2
+        while not self._stop.is_set():
+            with self._tick_cv:
                 p, _ = self.core.parent_pose()
                 if p is not None and p.tick >= tick:
                     return
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    self.core.faults.add("parent_tick_timeout")
-                    return
-                self._tick_cv.wait(min(left, 0.05))
+                self._tick_cv.wait(0.02)
+            now = time.monotonic()
+            if now >= deadline:
+                self.core.faults.add("parent_tick_timeout")
+                return
+            if now >= ask_at and self.core.parent_id is not None:
+                ask_at = now + 0.2
+                for r in self.s.get(keys.pose_key(self.fleet, self.core.parent_id), timeout=0.5):
+                    if r.ok is not None and (q := self._pose_dec.try_decode(r.ok.payload.to_bytes())) is not None:
+                        self.core.on_parent_pose(q, q.tick * self.core.cfg.period_s)
 
     # ------------------------------------------------------------------ loops
     def run_realtime(self, max_s: float, clock: Callable[[], float] = time.monotonic) -> None:
@@ -233,15 +249,20 @@ class AgentNode:
     def run_lockstep(self, max_s: float) -> None:
         T = self.core.cfg.period_s
         start = time.monotonic()
+        last = -1
         while not self._stop.is_set():
             try:
                 tick = self.ticks.get(timeout=0.1)
             except queue.Empty:
+                self.core.apply_pending()  # between ticks: roles (and the parent subscription) ready for the next
+                self._follow_parent()
                 if max_s and time.monotonic() - start >= max_s:
                     break
                 continue
-            self.period(tick * T, tick)
-            self._pub_done.put(codec.encode(m.StepDone(robot_id=self.rid, tick=tick)))
+            if tick > last:  # a repeated tick (the clock re-sends when a report was lost) is not a step
+                self.period(tick * T, tick)
+                last = tick
+            self._pub_done.put(codec.encode(m.StepDone(robot_id=self.rid, tick=last)))
 
     def stop(self) -> None:
         self._stop.set()
@@ -253,6 +274,7 @@ class AgentNode:
         if self._parent_sub is not None:
             self._parent_sub.undeclare()
         self._queryable.undeclare()
+        self._pose_queryable.undeclare()
         self._token.undeclare()
         self.base.close()
 

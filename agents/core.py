@@ -97,13 +97,14 @@ class AgentCore:
             return self._parent.pose, self._parent.arrival_s
 
     def on_command(self, cmd: m.Command | m.EStop) -> None:
+        """Queue a command for the next step; counted on arrival (what this robot received)."""
+        self.commands_received[type(cmd).__name__] += 1
         self._inbox.append(cmd)
 
     # ------------------------------------------------------------------ the period
     def step(self, now_s: float, pose: tuple[float, float, float], applied: tuple[float, float]) -> StepReport:
         """One control period at time now_s (the receiver's monotonic clock, or the tick time)."""
-        while self._inbox:
-            self._apply(self._inbox.popleft())
+        self.apply_pending()
         if self.estop:
             return self._report("estop", 0.0, 0.0)
         if self.stopped_by_command:
@@ -131,8 +132,12 @@ class AgentCore:
         return self._stop_towards_zero("idle")
 
     # ------------------------------------------------------------------ commands
+    def apply_pending(self) -> None:
+        """Apply queued commands (on the loop thread: at a step, or between lock-step ticks)."""
+        while self._inbox:
+            self._apply(self._inbox.popleft())
+
     def _apply(self, cmd: m.Command | m.EStop) -> None:
-        self.commands_received[type(cmd).__name__] += 1
         match cmd:
             case m.EStop(engaged=engaged):
                 self.estop = self.estop or engaged  # latching: only Resume releases it

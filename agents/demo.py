@@ -77,10 +77,10 @@ class Fleet:
         self.log_dir = log_dir
 
     def start(self, name: str, *args: str) -> None:
-        log = open(self.log_dir / f"{name}.log", "w")
-        self.procs[name] = subprocess.Popen(
-            [sys.executable, "-m", "agents.cli", *args], stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
-        )
+        with open(self.log_dir / f"{name}.log", "w") as log:  # the child keeps its own descriptor
+            self.procs[name] = subprocess.Popen(
+                [sys.executable, "-m", "agents.cli", *args], stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
+            )
 
     def stop_all(self, grace_s: float = 5.0) -> None:
         for p in self.procs.values():

@@ -81,6 +81,7 @@ class Supervisor:
         self._done: dict[int, set[str]] = {}
         self._done_cv = threading.Condition()
         self.tick = -1
+        self.ticking = False
         self._subs = [
             session.liveliness().declare_subscriber(keys.all_alive(fleet), self._on_alive, history=True),
             session.declare_subscriber(keys.all_status(fleet), self._on_status),
@@ -186,6 +187,7 @@ class Supervisor:
             return m.Reply(ok=False, message=f"robots not alive: {', '.join(missing)}")
         slots = {f.id: (f.parent, m.Slot(rho_m=f.slot.rho_m, psi_rad=f.slot.psi_rad, beta_rad=f.slot.beta_rad)) for f in sc.followers}
         with self._lock:
+            self.ticking = False  # lock-step: no tick until every member has its command
             self.formation = Formation(sc, sc.leader.id, slots, phase, started_s=time.monotonic())
         for rid, (parent, slot) in slots.items():
             self.send(rid, m.AssignFollower(cmd_id=self._next_cmd(), parent_id=parent, slot=slot), phase)
@@ -269,11 +271,33 @@ class Supervisor:
             for rid in joins:
                 self.join(rid)
             if self.lockstep and self.formation is not None:
+                if not self.ticking:
+                    self.ticking = self._all_commands_arrived()
+                    if not self.ticking:
+                        self._stop.wait(0.02)
+                        continue
                 self._tick_once()
             else:
                 self._stop.wait(0.02)
             if max_s and time.monotonic() - start >= max_s:
                 break
+
+    def _all_commands_arrived(self) -> bool:
+        """Each member's own count of received commands (its status queryable) covers what was
+        sent to it, so tick 0 finds every role assigned, as in the in-process simulator."""
+        f = self.formation
+        assert f is not None
+        dec = codec.Decoder(m.Status)
+        for rid in (f.leader, *f.slots):
+            want = sum(self.sent.get(rid, {}).values())
+            role = "leader" if rid == f.leader else "follower"
+            ready = False
+            for r in self.s.get(keys.status_key(self.fleet, rid), timeout=1.0):
+                if r.ok is not None and (st := dec.try_decode(r.ok.payload.to_bytes())) is not None:
+                    ready = sum(st.commands_received.values()) >= want and st.role == role
+            if not ready:
+                return False
+        return True
 
     def _tick_once(self, timeout_s: float = 5.0) -> None:
         f = self.formation

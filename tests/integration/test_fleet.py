@@ -1,0 +1,129 @@
+"""The distributed runtime end to end: real agent processes over Zenoh on loopback."""
+
+from __future__ import annotations
+
+import os
+import signal
+
+import numpy as np
+import pytest
+
+from fleet.scenario import load_scenario
+from fleet.sim import simulate
+from protocols import messages as m
+from tests.integration.conftest import LoopbackFleet, scenario_text, until
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
+
+CASE1 = [("tcr-1", ""), ("tcr-2", ""), ("tcr-3", "")]
+
+
+def settled(f: LoopbackFleet, rids: list[str], band: float = 0.02) -> bool:
+    robots = f.status().get("robots", {})
+    for rid in rids:
+        e = robots.get(rid, {}).get("error")
+        if robots.get(rid, {}).get("role") != "follower" or not e or abs(e[0]) >= band or abs(e[1]) >= band:
+            return False
+    return True
+
+
+def test_placement_with_three_agents_converges_and_status_tells_the_truth(fleet: LoopbackFleet) -> None:
+    fleet.up(CASE1, "paper-case1-corrected")
+    rep = fleet.ask("place", m.PlaceRequest(scenario_toml=scenario_text("paper-case1-corrected")))
+    assert rep.ok, rep.message
+    until("both followers inside the settling band", lambda: settled(fleet, ["tcr-2", "tcr-3"]), 40.0, 0.25)
+    st = fleet.status()
+    assert st["formation"]["leader"] == "tcr-1" and st["formation"]["phase"] == "place"
+    for rid, parent, rho in (("tcr-2", "tcr-1", 1.0), ("tcr-3", "tcr-1", 2.0)):
+        r = st["robots"][rid]
+        assert (r["role"], r["parent_id"], r["slot"]["rho_m"], r["mode"]) == ("follower", parent, rho, "follower")
+        # the status pose is the pose the robot publishes
+        p = fleet.last_pose(rid)
+        assert p is not None and abs(r["x_m"] - p.x_m) < 0.2
+    assert st["robots"]["tcr-1"]["role"] == "leader"
+
+
+def test_join_mid_placement_replans_the_leader_only(fleet: LoopbackFleet) -> None:
+    fleet.up(CASE1, "demo-place")
+    assert fleet.ask("place", m.PlaceRequest(scenario_toml=scenario_text("demo-place"))).ok
+    until("the leader moving", lambda: (p := fleet.last_pose("tcr-1")) is not None and p.x_m > 0.3, 20.0)
+    fleet.agent("tcr-4", "demo-place", "--pose=-3,0,0")
+    until("tcr-4 joined", lambda: "tcr-4" in (fleet.status().get("formation") or {}).get("joined", []), 20.0)
+    until("everyone settled, newcomer included", lambda: settled(fleet, ["tcr-2", "tcr-3", "tcr-4"]), 90.0, 0.25)
+    sent = fleet.status()["commands_sent"]
+    # the followers already in the formation received nothing new: literally one command each
+    assert sent["tcr-2"] == {"place/AssignFollower": 1}
+    assert sent["tcr-3"] == {"place/AssignFollower": 1}
+    assert sent["tcr-1"] == {"place/AssignLeader": 1, "join/ReplacePlan": 1}
+    assert sent["tcr-4"] == {"join/AssignFollower": 1}
+    robots = fleet.status()["robots"]
+    assert robots["tcr-2"]["commands_received"] == {"AssignFollower": 1}
+    assert robots["tcr-3"]["commands_received"] == {"AssignFollower": 1}
+
+
+def test_recovery_reforms_a_column(fleet: LoopbackFleet) -> None:
+    fleet.up(CASE1, "paper-case1-corrected")
+    assert fleet.ask("place", m.PlaceRequest(scenario_toml=scenario_text("paper-case1-corrected"))).ok
+    until("placement settled", lambda: settled(fleet, ["tcr-2", "tcr-3"]), 40.0, 0.25)
+    # paper-case2-corrected as the recovery: slots directly behind (rho 0.1 / 0.2, psi = pi)
+    text = scenario_text("paper-case2-corrected")
+    lead = fleet.last_pose("tcr-1")
+    text = text.replace("pose = [5.0, 0.0, 0.0]", f"pose = [{lead.x_m!r}, {lead.y_m!r}, {lead.theta_rad!r}]").replace(
+        'goal = [10.0, 0.0]', f"goal = [{lead.x_m + 5.0!r}, {lead.y_m!r}]"
+    )
+    assert fleet.ask("recover", m.RecoverRequest(scenario_toml=text)).ok
+    until("column re-formed", lambda: settled(fleet, ["tcr-2", "tcr-3"], band=0.05)
+          and fleet.robot("tcr-2")["slot"]["rho_m"] == 0.1, 40.0, 0.25)
+
+
+def test_estop_stops_every_robot_until_resume(fleet: LoopbackFleet) -> None:
+    fleet.up(CASE1, "paper-case1-corrected")
+    assert fleet.ask("place", m.PlaceRequest(scenario_toml=scenario_text("paper-case1-corrected"))).ok
+    until("the fleet moving", lambda: (p := fleet.last_pose("tcr-1")) is not None and p.v_mps > 0.2, 20.0)
+    assert fleet.ask("estop", m.EStopRequest(engaged=True, reason="test")).ok
+    until("every robot in estop", lambda: all(fleet.robot(r).get("mode") == "estop" for r in ("tcr-1", "tcr-2", "tcr-3")), 5.0)
+    before = {r: fleet.last_pose(r) for r in ("tcr-1", "tcr-2", "tcr-3")}
+    # nothing moves: after two more status rounds every published velocity is zero and poses hold
+    until("fresh poses after the e-stop", lambda: all(fleet.last_pose(r).seq > before[r].seq + 10 for r in before), 5.0)
+    for r in before:
+        p = fleet.last_pose(r)
+        assert p.v_mps == 0.0 and p.omega_radps == 0.0, (r, p)
+        assert (p.x_m, p.y_m) == pytest.approx((before[r].x_m, before[r].y_m), abs=0.03)  # at most one period's motion
+    assert fleet.ask("resume", m.ResumeRequest()).ok
+    until("the leader moving again", lambda: fleet.robot("tcr-1").get("mode") == "leader" and fleet.last_pose("tcr-1").v_mps > 0.05, 10.0)
+
+
+def test_stale_parent_makes_its_follower_stop(fleet: LoopbackFleet) -> None:
+    fleet.up(CASE1, "paper-case1-corrected")
+    assert fleet.ask("place", m.PlaceRequest(scenario_toml=scenario_text("paper-case1-corrected"))).ok
+    until("tcr-2 following", lambda: fleet.robot("tcr-2").get("mode") == "follower", 10.0)
+    leader = fleet.procs["tcr-1"]
+    os.kill(leader.pid, signal.SIGSTOP)  # hung, not dead: only the pose age tells
+    try:
+        until("tcr-2 stopping on a stale parent", lambda: "stale_parent" in fleet.robot("tcr-2").get("faults", [])
+              and fleet.robot("tcr-2").get("mode") in ("stopping", "stopped"), 5.0)
+        until("tcr-2 at rest", lambda: (p := fleet.last_pose("tcr-2")) is not None and p.v_mps == 0.0 and p.omega_radps == 0.0, 5.0)
+    finally:
+        os.kill(leader.pid, signal.SIGCONT)
+    until("tcr-2 following again", lambda: fleet.robot("tcr-2").get("mode") == "follower"
+          and "stale_parent" not in fleet.robot("tcr-2").get("faults", []), 10.0)
+
+
+def test_lockstep_run_reproduces_tcr_sim(lockstep_fleet: LoopbackFleet) -> None:
+    f = lockstep_fleet
+    f.up(CASE1, "paper-case1-corrected")
+    assert f.ask("place", m.PlaceRequest(scenario_toml=scenario_text("paper-case1-corrected"))).ok
+    n = 120  # 6 s of the case: the whole transient of tcr-2, most of tcr-3's
+    until(f"tick {n}", lambda: f.status().get("tick", -1) >= n, 120.0, 0.2)
+    sim = simulate(load_scenario("paper-case1-corrected"))
+    worst, first = 0.0, None
+    for tr in sim.robots:
+        by_tick = {p.tick: p for p in f.poses.get(tr.id, []) if p.tick >= 0}
+        for k in range(n):
+            p = by_tick[k]
+            d = max(abs(p.x_m - tr.pose[k, 0]), abs(p.y_m - tr.pose[k, 1]), abs(p.theta_rad - tr.pose[k, 2]))
+            if d > 1e-9 and first is None:
+                first = (tr.id, k, (p.x_m, p.y_m, p.theta_rad), tuple(tr.pose[k]))
+            worst = max(worst, d)
+    assert worst <= 1e-9, (worst, first)
+    assert np.isfinite(worst)
