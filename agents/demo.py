@@ -46,6 +46,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--hold-s", type=float, default=3.0, help="a phase ends when every follower stayed settled this long")
     p.add_argument("--out", default=None, help="folder for the recording and figures (default runs/demo-<time>)")
     p.add_argument("--json", metavar="OUT", help="write the summary as JSON")
+    p.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime",
+                   help="lockstep: run --lockstep-scenario tick by tick as fast as the fleet can, and compare with tcr sim")
+    p.add_argument("--lockstep-scenario", default="paper-case1-corrected")
     p.add_argument("-q", "--quiet", action="store_true")
     return p
 
@@ -139,6 +142,13 @@ def main(argv: list[str]) -> int:
     port = free_tcp_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     procs = Fleet(out / "logs")
+    if args.clock == "lockstep":
+        try:
+            return lockstep_main(args, out, fleet_name, endpoint, port, procs)
+        except (TcrError, zenoh.ZError) as err:
+            return error(PROG, str(err))
+        finally:
+            procs.stop_all()
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=sys.stderr, flush=True))
     session: zenoh.Session | None = None
     try:
@@ -224,6 +234,75 @@ def main(argv: list[str]) -> int:
         if session is not None:
             session.close()
         procs.stop_all()
+
+
+def lockstep_main(args: argparse.Namespace, out: Path, fleet_name: str, endpoint: str, port: int, procs: Fleet) -> int:
+    """The scenario in lock-step: every agent steps once per tick; compared with tcr sim."""
+    from fleet.sim import simulate
+
+    sc = load_scenario(args.lockstep_scenario)
+    say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=sys.stderr, flush=True))
+    procs.start("router", "router", "--listen", endpoint)
+    wait_port(port, 10.0)
+    procs.start("supervisor", "supervisor", "--fleet", fleet_name, "--clock", "lockstep", "--connect", endpoint)
+    for rid in sc.robot_ids:
+        procs.start(rid, "agent", "--id", rid, "--fleet", fleet_name, "--scenario", args.lockstep_scenario,
+                    "--clock", "lockstep", "--connect", endpoint)
+    ns = argparse.Namespace(connect=[endpoint], listen=["tcp/127.0.0.1:0"], mode="peer", zenoh_config=None, lease_ms=1000, _default_listen="tcp/127.0.0.1:0")
+    session = open_session(ns)
+    try:
+        poses: dict[str, dict[int, m.Pose]] = {}
+        dec = codec.Decoder(m.Pose)
+
+        def on_pose(sample: zenoh.Sample) -> None:
+            p = dec.try_decode(sample.payload.to_bytes())
+            if p is not None and p.tick >= 0:
+                poses.setdefault(p.robot_id, {})[p.tick] = p
+
+        sub = session.declare_subscriber(keys.all_poses(fleet_name), on_pose)
+        wait_alive(session, fleet_name, set(sc.robot_ids), 30.0, procs)
+        rep = ask(session, fleet_name, "place", m.PlaceRequest(scenario_toml=scenario_text(args.lockstep_scenario)), 15.0)
+        if not rep.ok:
+            raise TcrError(f"place: {rep.message}")
+        n = sc.steps
+        say(f"{PROG}: {sc.name} in lock-step, {n} ticks of {sc.period_s:g} s")
+        until_tick = lambda k: all(len(poses.get(r, {})) > 0 and max(poses[r]) >= k for r in sc.robot_ids)  # noqa: E731
+        end = time.monotonic() + max(60.0, sc.duration_s * 2)
+        while not until_tick(0):
+            if time.monotonic() > end or procs.dead():
+                raise TcrError("lock-step fleet did not start")
+            time.sleep(0.01)
+        t0 = time.monotonic()
+        last_say = t0
+        while not until_tick(n):
+            if time.monotonic() > end or procs.dead():
+                raise TcrError(f"lock-step fleet stalled (see {out}/logs)")
+            if time.monotonic() - last_say > 1.0:
+                last_say = time.monotonic()
+                say(f"  tick {min(max(poses[r]) for r in sc.robot_ids)}/{n}")
+            time.sleep(0.01)
+        wall = time.monotonic() - t0
+        sub.undeclare()
+    finally:
+        session.close()
+    sim = simulate(sc)
+    worst = 0.0
+    for tr in sim.robots:
+        got = poses[tr.id]
+        for k in range(n + 1):
+            p = got.get(k)
+            if p is None:
+                raise TcrError(f"no pose of {tr.id} at tick {k}")
+            worst = max(worst, abs(p.x_m - tr.pose[k, 0]), abs(p.y_m - tr.pose[k, 1]), abs(p.theta_rad - tr.pose[k, 2]))
+    summary = {"fleet": fleet_name, "scenario": sc.name, "clock": "lockstep", "ticks": n, "simulated_s": sc.duration_s,
+               "wall_s": wall, "realtime_factor": sc.duration_s / wall, "max_abs_diff_vs_sim": worst,
+               "matches_sim": worst <= 1e-9}
+    print(f"{sc.name} in lock-step: {n} ticks ({sc.duration_s:g} s simulated) in {wall:.2f} s wall,"
+          f" {sc.duration_s / wall:.1f}x real time; largest difference from tcr sim {worst:.1e} (m or rad)")
+    write_json(out / "summary.json", summary)
+    if args.json:
+        write_json(args.json, summary)
+    return 0 if worst <= 1e-9 else 1
 
 
 def scenario_text(name: str) -> str:

@@ -77,7 +77,7 @@ class Supervisor:
         self._pose_dec, self._status_dec, self._req_dec = codec.Decoder(m.Pose), codec.Decoder(m.Status), codec.Decoder(m.Request)
         self._done_dec = codec.Decoder(m.StepDone)
         self._estop_pub = session.declare_publisher(keys.estop_key(fleet), congestion_control=zenoh.CongestionControl.BLOCK)
-        self._clock_pub = session.declare_publisher(keys.clock_key(fleet), congestion_control=zenoh.CongestionControl.BLOCK)
+        self._clock_pub = session.declare_publisher(keys.clock_key(fleet), congestion_control=zenoh.CongestionControl.BLOCK, express=True)
         self._done: dict[int, set[str]] = {}
         self._done_cv = threading.Condition()
         self.tick = -1
