@@ -45,8 +45,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--clock", default="realtime", choices=("realtime", "lockstep"))
     p.add_argument("--stale-periods", type=float, default=3.0, help="parent pose age (periods) that stops a follower")
     p.add_argument("--max-seconds", type=float, default=0.0, help="exit after this long (0 = run until stopped)")
+    p.add_argument("--no-parent-sync", action="store_true", help="a follower runs on its own fixed schedule instead of starting each period on its parent's pose")
     add_zenoh_flags(p)
     return p
+
+
+def _pct(xs: deque[float]) -> tuple[float | None, float | None]:
+    """(median, p99) of the recent samples, clamped at 0; (None, None) without any."""
+    if not xs:
+        return None, None
+    a = sorted(xs)
+    return max(0.0, statistics.median(a)), max(0.0, a[min(len(a) - 1, int(0.99 * len(a)))])
 
 
 def parse_pose(text: str) -> tuple[float, float, float]:
@@ -81,6 +90,11 @@ class AgentNode:
         self._tick_dec = codec.Decoder(m.ClockTick)
         self._tick_cv = threading.Condition()
         self._latency_us: deque[float] = deque(maxlen=2000)
+        self._step_us: deque[float] = deque(maxlen=2000)
+        self._jitter_us: deque[float] = deque(maxlen=2000)
+        self._p2c_us: deque[float] = deque(maxlen=2000)
+        self.parent_sync = True
+        self._parent_evt = threading.Event()
         self._pub_pose = session.declare_publisher(
             keys.pose_key(fleet, rid), congestion_control=zenoh.CongestionControl.BLOCK, express=True
         )
@@ -120,6 +134,7 @@ class AgentNode:
         self._latency_us.append((now_ns - pose.stamp_ns) / 1e3)
         arrival = pose.tick * self.core.cfg.period_s if self.lockstep else now_ns / 1e9
         self.core.on_parent_pose(pose, arrival)
+        self._parent_evt.set()
         if self.lockstep:
             with self._tick_cv:
                 self._tick_cv.notify_all()
@@ -143,9 +158,10 @@ class AgentNode:
         rep = c.last
         slot = None if c.slot is None else m.Slot(rho_m=c.slot.rho_m, psi_rad=c.slot.psi_rad, beta_rad=c.slot.beta_rad)
         x, y, th = self.base.pose()
-        lat = sorted(self._latency_us)
-        p50 = statistics.median(lat) if lat else None
-        p99 = lat[min(len(lat) - 1, int(0.99 * len(lat)))] if lat else None
+        p50, p99 = _pct(self._latency_us)
+        s50, s99 = _pct(self._step_us)
+        _, j99 = _pct(self._jitter_us)
+        c50, c99 = _pct(self._p2c_us)
         return m.Status(
             robot_id=self.rid,
             mode=rep.mode if rep.mode in ("idle", "leader", "follower", "stopping", "stopped", "estop") else "idle",
@@ -163,8 +179,14 @@ class AgentNode:
             x_m=x,
             y_m=y,
             theta_rad=th,
-            latency_p50_us=None if p50 is None else max(0.0, p50),
-            latency_p99_us=None if p99 is None else max(0.0, p99),
+            latency_p50_us=p50,
+            latency_p99_us=p99,
+            periods=self.seq,
+            step_p50_us=s50,
+            step_p99_us=s99,
+            jitter_p99_us=j99,
+            pose_to_command_p50_us=c50,
+            pose_to_command_p99_us=c99,
         )
 
     def rejected_total(self) -> int:
@@ -198,7 +220,14 @@ class AgentNode:
         self._follow_parent()
         if self.lockstep and self.core.role == "follower":
             self._wait_parent_tick(tick)
+        t0 = time.monotonic_ns()
         rep = self.core.step(now_s, pose, applied)
+        t1 = time.monotonic_ns()
+        self._step_us.append((t1 - t0) / 1e3)
+        if rep.mode == "follower" and not self.lockstep:
+            ppose, _ = self.core.parent_pose()
+            if ppose is not None:  # the parent's publication -> this command (the same host's clock)
+                self._p2c_us.append((t1 - ppose.stamp_ns) / 1e3)
         self._follow_parent()  # a command applied in this step may have changed the parent
         self.base.command(rep.v_mps, rep.omega_radps)
         self.base.advance(self.core.cfg.period_s)
@@ -230,21 +259,48 @@ class AgentNode:
 
     # ------------------------------------------------------------------ loops
     def run_realtime(self, max_s: float, clock: Callable[[], float] = time.monotonic) -> None:
+        """Drift-free periods (deadline += T; a late period is counted and the schedule moves on,
+        never bursting to catch up). A follower with parent sync on instead starts each period
+        when its parent's new pose has arrived (the wake-up comes from the subscriber callback;
+        the solve stays on this thread), so the pose it uses is fresh; with no pose by 1.5 T it
+        runs anyway, and the staleness check takes over."""
         T = self.core.cfg.period_s
         start = clock()
         deadline = start
         while not self._stop.is_set():
             now = clock()
+            self._jitter_us.append(max(0.0, (now - deadline) * 1e6))  # lateness of this period's start
+            began = now
             self.period(now)
-            deadline += T
-            late = clock() - deadline
-            if late > 0:
-                self.overruns += 1
-                deadline = clock()  # drop the missed periods instead of bursting to catch up
+            if self.parent_sync and self.core.role == "follower":
+                deadline = self._wait_parent_or(began, T, clock)
             else:
-                self._stop.wait(-late)  # sleeps until the deadline; a stop wakes it
+                deadline += T
+                late = clock() - deadline
+                if late > 0:
+                    self.overruns += 1
+                    deadline = clock()
+                else:
+                    self._stop.wait(-late)  # sleeps until the deadline; a stop wakes it
             if max_s and clock() - start >= max_s:
                 break
+
+    def _wait_parent_or(self, began: float, T: float, clock: Callable[[], float]) -> float:
+        """Wait for the parent's next pose, at least T/2 and at most 1.5 T after this period
+        began; returns the time the next period is due (now, when the pose came)."""
+        earliest, latest = began + 0.5 * T, began + 1.5 * T
+        if clock() - began > T:
+            self.overruns += 1
+        while not self._stop.is_set():
+            now = clock()
+            if now >= latest:
+                return latest
+            self._parent_evt.clear()
+            _, arrival = self.core.parent_pose()
+            if arrival >= earliest and arrival > began:
+                return max(now, arrival)
+            self._parent_evt.wait(latest - now)
+        return clock()
 
     def run_lockstep(self, max_s: float) -> None:
         T = self.core.cfg.period_s
@@ -300,6 +356,7 @@ def main(argv: list[str]) -> int:
     core = AgentCore(cfg)
     base = SimBase(pose, lp.limits)
     node = AgentNode(session, args.fleet, core, base, lockstep=args.clock == "lockstep")
+    node.parent_sync = not args.no_parent_sync
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: node.stop())
     print(f"{PROG}: {args.id} in fleet {args.fleet} ({args.clock}) ready", file=sys.stderr, flush=True)

@@ -64,6 +64,10 @@ class Stats:
 
 
 def main(argv: list[str]) -> int:
+    if argv and argv[0] in ("latency", "fleet"):  # the runtime benchmarks (agents/bench_fleet.py)
+        from agents import bench_fleet
+
+        return (bench_fleet.latency_main if argv[0] == "latency" else bench_fleet.fleet_main)(argv[1:])
     args = build_parser().parse_args(argv)
     if args.baseline < 0 or args.repeat < 1:
         return error(PROG, "--baseline must be >= 0 and --repeat >= 1")

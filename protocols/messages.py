@@ -330,6 +330,14 @@ class Status(Message, frozen=True, kw_only=True):
     theta_rad: Annotated[float, msgspec.Meta(ge=-1e3, le=1e3)] | None = None
     latency_p50_us: Annotated[float, msgspec.Meta(ge=0, le=1e9)] | None = None
     latency_p99_us: Annotated[float, msgspec.Meta(ge=0, le=1e9)] | None = None
+    # loop health: periods run, control step time, lateness of period starts (real time), and
+    # parent pose publication -> this robot's command ready (transport + step), all in us
+    periods: Count = 0
+    step_p50_us: Annotated[float, msgspec.Meta(ge=0, le=1e9)] | None = None
+    step_p99_us: Annotated[float, msgspec.Meta(ge=0, le=1e9)] | None = None
+    jitter_p99_us: Annotated[float, msgspec.Meta(ge=0, le=1e9)] | None = None
+    pose_to_command_p50_us: Annotated[float, msgspec.Meta(ge=0, le=1e9)] | None = None
+    pose_to_command_p99_us: Annotated[float, msgspec.Meta(ge=0, le=1e9)] | None = None
 
 
 # --- supervisor queries (tagged union on "type"; the tag is the verb of the queryable) --------
