@@ -23,15 +23,9 @@ import numpy as np
 from agents.console import error, table, write_json
 from agents.demo import Fleet, scenario_text, wait_alive, wait_port
 from agents.request_cmd import ask
-from agents.zenoh_cfg import free_tcp_port, open_session
+from agents.zenoh_cfg import free_tcp_port, loopback_session
 from fleet.errors import TcrError
 from protocols import messages as m
-
-
-def _session(endpoint: str):
-    ns = argparse.Namespace(connect=[endpoint], listen=["tcp/127.0.0.1:0"], mode="peer", zenoh_config=None,
-                            lease_ms=1000, _default_listen="tcp/127.0.0.1:0")
-    return open_session(ns)
 
 
 def rss_mb(pid: int) -> float | None:
@@ -61,7 +55,7 @@ def latency_main(argv: list[str]) -> int:
         procs.start("supervisor", "supervisor", "--fleet", name, "--connect", endpoint)
         for rid in ("tcr-1", "tcr-2"):
             procs.start(rid, "agent", "--id", rid, "--fleet", name, "--scenario", "paper-case1-corrected", "--connect", endpoint)
-        session = _session(endpoint)
+        session = loopback_session(endpoint)
         wait_alive(session, name, {"tcr-1", "tcr-2"}, 30.0, procs)
         text = scenario_text("paper-case1-corrected").replace('[[followers]]\nid = "tcr-3"', '[[unused]]\nid = "tcr-3"')
         text = text[: text.index("[[unused]]")] if "[[unused]]" in text else text
@@ -131,7 +125,7 @@ def fleet_main(argv: list[str]) -> int:
         procs.start("supervisor", "supervisor", "--fleet", name, "--connect", endpoint, "--mode", "client")
         for rid in ids:
             procs.start(rid, "agent", "--id", rid, "--fleet", name, "--scenario", str(sc_path), "--connect", endpoint, "--mode", "client")
-        session = _session(endpoint)
+        session = loopback_session(endpoint)
         wait_alive(session, name, set(ids), 120.0, procs)
         rep = ask(session, name, "place", m.PlaceRequest(scenario_toml=sc_path.read_text()), 30.0)
         if not rep.ok:

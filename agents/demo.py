@@ -24,7 +24,7 @@ import zenoh
 
 from agents.console import error, table, write_json
 from agents.request_cmd import ask
-from agents.zenoh_cfg import free_tcp_port, open_session
+from agents.zenoh_cfg import free_tcp_port, loopback_session
 from fleet.errors import TcrError
 from fleet.formation import Slot, formation_error, formation_state
 from fleet.metrics import SETTLE_PSI_RAD, SETTLE_RHO_M, settle_time
@@ -79,15 +79,18 @@ class Fleet:
         self.procs: dict[str, subprocess.Popen] = {}
         self.log_dir = log_dir
 
-    def start(self, name: str, *args: str) -> None:
+    def start(self, name: str, *args: str) -> subprocess.Popen:
         with open(self.log_dir / f"{name}.log", "w") as log:  # the child keeps its own descriptor
-            self.procs[name] = subprocess.Popen(
+            p = self.procs[name] = subprocess.Popen(
                 [sys.executable, "-m", "agents.cli", *args], stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
             )
+        return p
 
     def stop_all(self, grace_s: float = 5.0) -> None:
+        """SIGTERM (after SIGCONT, in case a test stopped one), then SIGKILL after grace_s."""
         for p in self.procs.values():
             if p.poll() is None:
+                p.send_signal(signal.SIGCONT)
                 p.send_signal(signal.SIGTERM)
         deadline = time.monotonic() + grace_s
         for p in self.procs.values():
@@ -158,8 +161,7 @@ def main(argv: list[str]) -> int:
         procs.start("supervisor", "supervisor", "--fleet", fleet_name, "--connect", endpoint)
         for rid in place.robot_ids:
             procs.start(rid, "agent", "--id", rid, "--fleet", fleet_name, "--scenario", args.place, "--connect", endpoint)
-        ns = argparse.Namespace(connect=[endpoint], listen=["tcp/127.0.0.1:0"], mode="peer", zenoh_config=None, lease_ms=1000, _default_listen="tcp/127.0.0.1:0")
-        session = open_session(ns)  # after the first processes; later ones are fresh exec'd children
+        session = loopback_session(endpoint)  # after the first processes; later ones are fresh exec'd children
         rec = Recording(time.monotonic())
         dec = codec.Decoder(m.Pose)
         sub = session.declare_subscriber(keys.all_poses(fleet_name), lambda s: (p := dec.try_decode(s.payload.to_bytes())) and rec.add(p))
@@ -248,8 +250,7 @@ def lockstep_main(args: argparse.Namespace, out: Path, fleet_name: str, endpoint
     for rid in sc.robot_ids:
         procs.start(rid, "agent", "--id", rid, "--fleet", fleet_name, "--scenario", args.lockstep_scenario,
                     "--clock", "lockstep", "--connect", endpoint)
-    ns = argparse.Namespace(connect=[endpoint], listen=["tcp/127.0.0.1:0"], mode="peer", zenoh_config=None, lease_ms=1000, _default_listen="tcp/127.0.0.1:0")
-    session = open_session(ns)
+    session = loopback_session(endpoint)
     try:
         poses: dict[str, dict[int, m.Pose]] = {}
         dec = codec.Decoder(m.Pose)

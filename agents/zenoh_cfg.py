@@ -59,3 +59,12 @@ def free_tcp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
+
+
+def loopback_session(endpoint: str) -> zenoh.Session:
+    """A peer session on 127.0.0.1 (listener on an ephemeral port) connected to endpoint."""
+    ns = argparse.Namespace(
+        connect=[endpoint], listen=["tcp/127.0.0.1:0"], mode="peer", zenoh_config=None,
+        lease_ms=1000, _default_listen="tcp/127.0.0.1:0",
+    )
+    return open_session(ns)

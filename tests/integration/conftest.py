@@ -4,11 +4,8 @@ conditions with deadlines (the `until` helper), never on sleeps."""
 
 from __future__ import annotations
 
-import argparse
 import os
-import signal
 import subprocess
-import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -19,9 +16,9 @@ import pytest
 
 zenoh = pytest.importorskip("zenoh")
 
-from agents.demo import wait_port  # noqa: E402
+from agents.demo import Fleet, wait_port  # noqa: E402
 from agents.request_cmd import ask  # noqa: E402
-from agents.zenoh_cfg import free_tcp_port, open_session  # noqa: E402
+from agents.zenoh_cfg import free_tcp_port, loopback_session  # noqa: E402
 from protocols import codec, keys  # noqa: E402
 from protocols import messages as m  # noqa: E402
 
@@ -47,16 +44,14 @@ class LoopbackFleet:
         self.port = free_tcp_port()
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
         self.name = f"it-{os.getpid()}-{self.port}"
-        self.procs: dict[str, subprocess.Popen] = {}
+        self.fleet = Fleet(tmp)
+        self.procs = self.fleet.procs
         self.poses: dict[str, list[m.Pose]] = {}
         self._lock = threading.Lock()
         self.session = None
 
     def start(self, name: str, *args: str) -> subprocess.Popen:
-        with open(self.tmp / f"{name}.log", "w") as log:  # the child keeps its own descriptor
-            p = subprocess.Popen([sys.executable, "-m", "agents.cli", *args], stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
-        self.procs[name] = p
-        return p
+        return self.fleet.start(name, *args)
 
     def up(self, robots: list[tuple[str, str]], scenario: str) -> None:
         """Router, supervisor, agents (id, extra args) and a session of our own; all alive."""
@@ -65,8 +60,7 @@ class LoopbackFleet:
         self.start("supervisor", "supervisor", "--fleet", self.name, "--clock", self.clock, "--connect", self.endpoint)
         for rid, extra in robots:
             self.agent(rid, scenario, extra)
-        ns = argparse.Namespace(connect=[self.endpoint], listen=["tcp/127.0.0.1:0"], mode="peer", zenoh_config=None, lease_ms=1000, _default_listen="tcp/127.0.0.1:0")
-        self.session = open_session(ns)
+        self.session = loopback_session(self.endpoint)
         dec = codec.Decoder(m.Pose)
 
         def on_pose(s: Any) -> None:
@@ -101,17 +95,7 @@ class LoopbackFleet:
     def down(self) -> None:
         if self.session is not None:
             self.session.close()
-        for p in self.procs.values():
-            if p.poll() is None:
-                p.send_signal(signal.SIGCONT)
-                p.send_signal(signal.SIGTERM)
-        deadline = time.monotonic() + 5.0
-        for p in self.procs.values():
-            try:
-                p.wait(timeout=max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+        self.fleet.stop_all()
 
 
 @pytest.fixture
