@@ -27,9 +27,11 @@ from agents.core import AgentConfig, AgentCore, StepReport
 from agents.zenoh_cfg import add_zenoh_flags, open_session
 from fleet.errors import TcrError
 from fleet.scenario import load_scenario
-from fleet.sim import controller_params
+from fleet.robot import load_robot
+from fleet.sim import controller_params, params_from
 from protocols import codec, keys
 from protocols import messages as m
+from protocols.errors import ProtocolError
 
 PROG = "tcr agent"
 STATUS_EVERY = 5  # periods between status publications (4 Hz at 20 Hz)
@@ -39,11 +41,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=PROG, description="Run one robot's agent.")
     p.add_argument("--id", required=True, help="robot id (letters, digits, - and _)")
     p.add_argument("--fleet", required=True, help="fleet name (the key prefix tcr/<fleet>/)")
-    p.add_argument("--scenario", default="paper-case1-corrected", help="scenario whose limits and MPC settings this robot uses")
+    p.add_argument("--config", metavar="ROBOT.toml", help="the robot's file: limits, MPC settings, start pose (deploy/robots/)")
+    p.add_argument("--scenario", default="paper-case1-corrected", help="without --config: the scenario whose limits and MPC settings this robot uses")
     p.add_argument("--pose", default=None, help="start pose x,y,theta of the simulated base (default: the scenario's, by id)")
     p.add_argument("--base", default="sim", choices=("sim",), help="the base driver (serial drivers come later)")
     p.add_argument("--clock", default="realtime", choices=("realtime", "lockstep"))
-    p.add_argument("--stale-periods", type=float, default=3.0, help="parent pose age (periods) that stops a follower")
+    p.add_argument("--stale-periods", type=float, default=None, help="parent pose age (periods) that stops a follower (default 3)")
     p.add_argument("--max-seconds", type=float, default=0.0, help="exit after this long (0 = run until stopped)")
     p.add_argument("--no-parent-sync", action="store_true", help="a follower runs on its own fixed schedule instead of starting each period on its parent's pose")
     add_zenoh_flags(p)
@@ -340,18 +343,27 @@ def main(argv: list[str]) -> int:
     try:
         keys.validate_id("robot id", args.id)
         keys.validate_id("fleet", args.fleet)
-        sc = load_scenario(args.scenario)
-        if args.pose is not None:
-            pose = parse_pose(args.pose)
+        if args.config:
+            rf = load_robot(args.config)
+            if rf.id is not None and rf.id != args.id:
+                raise TcrError(f"{args.config}: robot.id: the file is for {rf.id}, not --id {args.id}")
+            lp, fp = (params_from(rf.limits, rf.mpc, rf.period_s, role) for role in ("leader", "follower"))
+            pose = parse_pose(args.pose) if args.pose is not None else tuple(rf.pose)
+            stale = args.stale_periods if args.stale_periods is not None else rf.stale_periods
         else:
-            known = {sc.leader.id: sc.leader.pose} | {f.id: f.pose for f in sc.followers}
-            if args.id not in known:
-                raise TcrError(f"--pose: robot {args.id} is not in scenario {sc.name}; give its start pose")
-            pose = tuple(known[args.id])
-        lp, fp = controller_params(sc, "leader"), controller_params(sc, "follower")
-        cfg = AgentConfig(robot_id=args.id, leader_params=lp, follower_params=fp, stale_after_s=args.stale_periods * lp.period_s)
+            sc = load_scenario(args.scenario)
+            if args.pose is not None:
+                pose = parse_pose(args.pose)
+            else:
+                known = {sc.leader.id: sc.leader.pose} | {f.id: f.pose for f in sc.followers}
+                if args.id not in known:
+                    raise TcrError(f"--pose: robot {args.id} is not in scenario {sc.name}; give its start pose")
+                pose = tuple(known[args.id])
+            lp, fp = controller_params(sc, "leader"), controller_params(sc, "follower")
+            stale = args.stale_periods if args.stale_periods is not None else 3.0
+        cfg = AgentConfig(robot_id=args.id, leader_params=lp, follower_params=fp, stale_after_s=stale * lp.period_s)
         session = open_session(args)
-    except (TcrError, ValueError) as err:
+    except (TcrError, ProtocolError, ValueError) as err:
         return error(PROG, str(err))
     core = AgentCore(cfg)
     base = SimBase(pose, lp.limits)

@@ -31,6 +31,7 @@ from fleet.metrics import SETTLE_PSI_RAD, SETTLE_RHO_M, settle_time
 from fleet.scenario import load_scenario
 from protocols import codec, keys
 from protocols import messages as m
+from protocols.errors import ProtocolError
 
 PROG = "tcr demo"
 
@@ -137,7 +138,7 @@ def main(argv: list[str]) -> int:
         place, recover = load_scenario(args.place), load_scenario(args.recover)
         keys.validate_id("robot id", args.joiner)
         jx, jy, jth = (float(a) for a in args.joiner_pose.split(","))
-    except (TcrError, ValueError) as err:
+    except (TcrError, ProtocolError, ValueError) as err:
         return error(PROG, str(err))
     out = Path(args.out or f"runs/demo-{time.strftime('%Y%m%d-%H%M%S')}")
     (out / "logs").mkdir(parents=True, exist_ok=True)

@@ -16,6 +16,7 @@ from fleet.errors import TcrError
 from fleet.scenario import load_scenario
 from protocols import codec, keys
 from protocols import messages as m
+from protocols.errors import ProtocolError
 
 VERBS = ("place", "recover", "stop", "estop", "resume", "status")
 
@@ -85,7 +86,7 @@ def main_for(verb: str, argv: list[str]) -> int:
         keys.validate_id("fleet", args.fleet)
         req = request_for(verb, args)
         session = open_session(args)
-    except (TcrError, ValueError, OSError) as err:
+    except (TcrError, ProtocolError, ValueError, OSError) as err:
         return error(prog, str(err))
     try:
         rep = ask(session, args.fleet, verb, req, args.timeout)

@@ -330,7 +330,7 @@ def main(argv: list[str]) -> int:
     try:
         keys.validate_id("fleet", args.fleet)
         session = open_session(args)
-    except (TcrError, ValueError) as err:
+    except (TcrError, ProtocolError, ValueError) as err:
         return error(PROG, str(err))
     sup = Supervisor(session, args.fleet, args.clock == "lockstep", args.join_speed_factor, args.join_spacing_m)
     for sig in (signal.SIGTERM, signal.SIGINT):

@@ -28,7 +28,7 @@ import re
 from importlib import resources
 from importlib.resources.abc import Traversable
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, TypeVar
 
 import msgspec
 import msgspec.inspect
@@ -78,6 +78,9 @@ Point = tuple[Coordinate_m, Coordinate_m]
 """``(x_m, y_m)`` in the world frame."""
 
 Linearization = Literal["paper", "reference", "measured", "trajectory"]
+
+
+T = TypeVar("T")
 
 
 class _FieldError(ValueError):
@@ -445,7 +448,7 @@ _PATTERN_WORDS = {
 }
 
 
-def _describe(err: msgspec.ValidationError) -> str:
+def _describe(err: msgspec.ValidationError, root: str = "scenario") -> str:
     """``Expected `float` > 0.0 - at `$.a.b``` -> ``scenario.a.b: expected float > 0.0``."""
     message = str(err)
     match = _AT.match(message)
@@ -453,7 +456,7 @@ def _describe(err: msgspec.ValidationError) -> str:
     cause = err.__cause__
     if isinstance(cause, _FieldError):
         # raised by a __post_init__: its own field path, relative to the Struct's
-        return f"{'scenario' + path[1:]}.{cause.field}: {_one_line(cause.detail)}"
+        return f"{root + path[1:]}.{cause.field}: {_one_line(cause.detail)}"
     detail = detail.removeprefix("Object contains ").removeprefix("Object ")
     detail = _TYPE_NAME.sub(r"\1 \2", detail)
     for pattern, words in _PATTERN_WORDS.items():
@@ -461,7 +464,7 @@ def _describe(err: msgspec.ValidationError) -> str:
     if detail.startswith("Invalid") and (choices := _choices_at(path)):
         detail += " (expected one of " + ", ".join(repr(c) for c in choices) + ")"
     detail = detail[:1].lower() + detail[1:]
-    return f"{'scenario' + path[1:]}: {_one_line(detail)}"
+    return f"{root + path[1:]}: {_one_line(detail)}"
 
 
 def parse_scenario(data: str | bytes, source: str = "<scenario>") -> Scenario:
@@ -469,6 +472,11 @@ def parse_scenario(data: str | bytes, source: str = "<scenario>") -> Scenario:
 
     Raises ``ConfigError`` with one line, ``<source>: scenario.<path>: <what is wrong>``.
     """
+    return decode_toml(data, Scenario, source, "scenario")
+
+
+def decode_toml(data: str | bytes, type_: type[T], source: str, root: str) -> T:
+    """Any strict config Struct from TOML; errors read ``<source>: <root>.<path>: <problem>``."""
     if isinstance(data, bytes):
         try:
             data = data.decode("utf-8")
@@ -478,9 +486,9 @@ def parse_scenario(data: str | bytes, source: str = "<scenario>") -> Scenario:
                 f"{source}: invalid TOML: not UTF-8 (byte {err.start} is 0x{bad:02x})"
             ) from err
     try:
-        return msgspec.toml.decode(data, type=Scenario)
+        return msgspec.toml.decode(data, type=type_)
     except msgspec.ValidationError as err:
-        raise ConfigError(f"{source}: {_describe(err)}") from err
+        raise ConfigError(f"{source}: {_describe(err, root)}") from err
     except msgspec.DecodeError as err:
         raise ConfigError(f"{source}: invalid TOML: {_one_line(str(err))}") from err
 

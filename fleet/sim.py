@@ -25,7 +25,7 @@ from fleet.formation import Slot, formation_state
 from fleet.kinematics import InputLimits, step, wrap_angle
 from fleet.planning import plan_reference
 from fleet.reference import ReferenceTrajectory
-from fleet.scenario import Scenario
+from fleet.scenario import Limits, MpcConfig, Scenario
 
 
 @dataclass
@@ -65,10 +65,15 @@ class SimResult:
 
 def controller_params(sc: Scenario, role: str) -> ControllerParams:
     """The controller parameters of a scenario for one role."""
-    m, lim = sc.mpc, limits_of(sc)
+    return params_from(sc.limits, sc.mpc, sc.period_s, role)
+
+
+def params_from(limits: Limits, m: MpcConfig, period_s: float, role: str) -> ControllerParams:
+    """Controller parameters from the [limits] and [mpc] sections of a scenario or robot file."""
+    lim = input_limits(limits)
     leader = role == "leader"
     return ControllerParams(
-        period_s=sc.period_s,
+        period_s=period_s,
         limits=lim,
         horizon=m.horizon,
         control_horizon=m.control_horizon,
@@ -86,7 +91,10 @@ def controller_params(sc: Scenario, role: str) -> ControllerParams:
 
 
 def limits_of(sc: Scenario) -> InputLimits:
-    lim = sc.limits
+    return input_limits(sc.limits)
+
+
+def input_limits(lim: Limits) -> InputLimits:
     return InputLimits(
         v_min=lim.v_mps[0],
         v_max=lim.v_mps[1],

@@ -97,3 +97,26 @@ def test_bench_runs_small(tmp_path: Path, capsys: pytest.CaptureFixture[str]) ->
         assert data["baseline"]["step_us"]["n"] >= 1
         assert data["baseline"]["median_rel_objective_gap"] < 1e-2
     assert "follower step" in capsys.readouterr().out
+
+
+ROBOT = Path(fleet.__file__).parent.parent / "deploy" / "robots" / "tcr-1.toml"
+
+
+@pytest.mark.parametrize(
+    ("argv_extra", "needle"),
+    [
+        (["--id", "tcr-1", "--config", "{bad}"], "robot.mpc: unknown field `horizn`"),
+        (["--id", "tcr-2", "--config", str(ROBOT)], "robot.id: the file is for tcr-1, not --id tcr-2"),
+        (["--id", "tcr/1"], "robot id 'tcr/1'"),
+        (["--id", "tcr-1", "--pose", "1,2"], "--pose: expected x,y,theta"),
+    ],
+)
+def test_agent_bad_input_is_one_line_before_any_network(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], argv_extra: list[str], needle: str
+) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text(ROBOT.read_text().replace("horizon = 40", "horizn = 40"))
+    argv = ["agent", "--fleet", "f1"] + [a.replace("{bad}", str(bad)) for a in argv_extra]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and needle in err[0], err
