@@ -33,7 +33,6 @@ from dataclasses import dataclass, field
 import numpy as np
 import osqp
 import scipy.sparse as sp
-from scipy.linalg.lapack import dtbtrs as _dtbtrs
 
 from fleet.errors import ConfigError
 from fleet.kernels import kernels
@@ -298,6 +297,9 @@ class CondensedLtvMpc:
         const[0] += A[0] @ xi0  # fold the initial state into the first map
         E[:, :, nd] = const
         # block lower-bidiagonal system: x(i+1) - A_i x(i) = E_i, solved by banded substitution
+        # (imported here: scipy.linalg costs an agent ~8 MB of RSS and only this fallback needs it)
+        from scipy.linalg.lapack import dtbtrs as _dtbtrs
+
         ab = self._ab
         ab[self._ab_rows, self._ab_cols] = -A[1:].reshape(-1)
         X, info = _dtbtrs(ab, E.reshape(Np * nx, nd + 1), uplo="L", diag="U")
