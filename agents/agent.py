@@ -34,7 +34,7 @@ from protocols import messages as m
 from protocols.errors import ProtocolError
 
 PROG = "tcr agent"
-STATUS_EVERY = 5  # periods between status publications (4 Hz at 20 Hz)
+STATUS_EVERY_S = 0.25  # wall-clock time between status publications (4 Hz, also in lock-step)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -97,6 +97,7 @@ class AgentNode:
         self._jitter_us: deque[float] = deque(maxlen=2000)
         self._p2c_us: deque[float] = deque(maxlen=2000)
         self.parent_sync = True
+        self._last_status = float("-inf")
         self._parent_evt = threading.Event()
         self._pub_pose = session.declare_publisher(
             keys.pose_key(fleet, rid), congestion_control=zenoh.CongestionControl.BLOCK, express=True
@@ -234,7 +235,9 @@ class AgentNode:
         self._follow_parent()  # a command applied in this step may have changed the parent
         self.base.command(rep.v_mps, rep.omega_radps)
         self.base.advance(self.core.cfg.period_s)
-        if self.seq % STATUS_EVERY == 0:
+        wall = time.monotonic()
+        if wall - self._last_status >= STATUS_EVERY_S:
+            self._last_status = wall
             self._pub_status.put(codec.encode(self.status()))
         return rep
 
