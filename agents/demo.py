@@ -43,7 +43,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--joiner", default="tcr-4", help="id of the robot that joins mid-placement")
     p.add_argument("--joiner-pose", default="-3,0,0", help="its start pose x,y,theta")
     p.add_argument("--join-after-s", type=float, default=3.0, help="start the joiner this long into the placement")
-    p.add_argument("--phase-timeout-s", type=float, default=60.0)
+    p.add_argument("--phase-timeout-s", type=float, default=90.0)
     p.add_argument("--hold-s", type=float, default=3.0, help="a phase ends when every follower stayed settled this long")
     p.add_argument("--out", default=None, help="folder for the recording and figures (default runs/demo-<time>)")
     p.add_argument("--json", metavar="OUT", help="write the summary as JSON")

@@ -26,7 +26,8 @@ import zenoh
 from agents.console import error
 from agents.zenoh_cfg import add_zenoh_flags, open_session
 from fleet.errors import TcrError
-from fleet.planning import plan_from_scenario_leader
+from fleet.paths import arc_length_of
+from fleet.planning import build_path, plan_from_scenario_leader
 from fleet.scenario import Scenario, parse_scenario
 from protocols import codec, keys
 from protocols import messages as m
@@ -39,7 +40,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=PROG, description="Run the fleet's supervisor.")
     p.add_argument("--fleet", required=True)
     p.add_argument("--clock", default="realtime", choices=("realtime", "lockstep"))
-    p.add_argument("--join-speed-factor", type=float, default=0.5, help="leader cruise speed x this while a newcomer joins")
+    p.add_argument("--join-speed-factor", type=float, default=0.7, help="leader cruise speed x this after a newcomer joins")
     p.add_argument("--join-spacing-m", type=float, default=1.0, help="rho step from the last slot to a newcomer's")
     p.add_argument("--max-seconds", type=float, default=0.0)
     add_zenoh_flags(p)
@@ -192,7 +193,13 @@ class Supervisor:
         for rid, (parent, slot) in slots.items():
             self.send(rid, m.AssignFollower(cmd_id=self._next_cmd(), parent_id=parent, slot=slot), phase)
         self._plan_id += 1
-        self.send(sc.leader.id, m.AssignLeader(cmd_id=self._next_cmd(), plan=plan_from_scenario_leader(sc.leader, self._plan_id)), phase)
+        plan = plan_from_scenario_leader(sc.leader, self._plan_id)
+        if phase == "recover":  # back from wherever the leader is: the path is relative to its pose
+            with self._lock:
+                p = self.poses.get(sc.leader.id)
+            if p is not None:
+                plan = msgspec.structs.replace(plan, start_pose=(p.x_m, p.y_m, p.theta_rad))
+        self.send(sc.leader.id, m.AssignLeader(cmd_id=self._next_cmd(), plan=plan), phase)
         return m.Reply(ok=True, message=f"{phase}: {sc.name}, leader {sc.leader.id}, {len(slots)} followers", data={"plan_id": self._plan_id})
 
     def join(self, rid: str) -> None:
@@ -213,24 +220,18 @@ class Supervisor:
         self.send(f.leader, m.ReplacePlan(cmd_id=self._next_cmd(), plan=self._join_plan(f)), "join")
 
     def _join_plan(self, f: Formation) -> m.Plan:
-        """The rest of the leader's path from where it is, at a speed a newcomer can catch up with."""
+        """The rest of the leader's path, resumed from where it is, at a speed a newcomer can
+        catch up with (cruise x join_speed_factor)."""
         ld = f.scenario.leader
         plan = plan_from_scenario_leader(ld, self._plan_id)
         with self._lock:
             p = self.poses.get(f.leader)
-        start = (p.x_m, p.y_m, p.theta_rad) if p is not None else tuple(ld.pose)
+        s_now = 0.0
+        if p is not None:
+            s_now = arc_length_of(build_path(tuple(ld.pose), ld.path), p.x_m, p.y_m)
         speed = plan.speed
-        slow = type(speed)(**{**{k: getattr(speed, k) for k in speed.__struct_fields__}, "cruise_mps": speed.cruise_mps * self.join_speed_factor})
-        path = plan.path
-        if isinstance(path, m.LinePath):
-            new_path: object = path  # a line to the same goal from the current pose
-        else:  # curved paths: head straight for the end of the original path
-            from fleet.planning import build_path
-
-            fp = build_path(tuple(ld.pose), ld.path)
-            ex, ey, _, _ = (float(a) for a in fp.sample(fp.length_m))
-            new_path = m.LinePath(goal_xy=(ex, ey))
-        return m.Plan(plan_id=self._plan_id, start_pose=start, path=new_path, speed=slow, start_delay_s=0.0)
+        slow = msgspec.structs.replace(speed, cruise_mps=speed.cruise_mps * self.join_speed_factor)
+        return msgspec.structs.replace(plan, plan_id=self._plan_id, speed=slow, start_delay_s=0.0, start_at_m=s_now)
 
     def send(self, rid: str, cmd: m.Command, phase: str) -> None:
         pub = self._pubs.get(rid)

@@ -316,3 +316,30 @@ class PolylinePath:
         y = self._y0[i] + chord * np.sin(mid_heading)
         heading = self._h0[i] + k * sigma  # heading = h0 + kappa sigma
         return np.asarray(x), np.asarray(y), np.asarray(heading), np.asarray(k)
+
+
+@dataclass(frozen=True)
+class SubPath:
+    """The part of ``path`` from arc length ``start_m`` to its end, itself by arc length."""
+
+    path: Path
+    start_m: float
+
+    def __post_init__(self) -> None:
+        s0 = nonnegative("start_m", self.start_m)
+        object.__setattr__(self, "start_m", min(s0, self.path.length_m))
+
+    @property
+    def length_m(self) -> float:
+        return self.path.length_m - self.start_m
+
+    def sample(self, s: npt.ArrayLike) -> PathSample:
+        return self.path.sample(np.clip(np.asarray(s, dtype=float), 0.0, self.length_m) + self.start_m)
+
+
+def arc_length_of(path: Path, x: float, y: float, step_m: float = 0.01) -> float:
+    """The arc length of the point of ``path`` nearest to (x, y), to about step_m."""
+    n = max(2, int(math.ceil(path.length_m / step_m)) + 1)
+    s = np.linspace(0.0, path.length_m, n)
+    px, py, _, _ = path.sample(s)
+    return float(s[int(np.argmin((px - x) ** 2 + (py - y) ** 2))])

@@ -6,7 +6,7 @@ plan message into the reference a leader tracks.
 
 from __future__ import annotations
 
-from fleet.paths import LinePath, Path, PolylinePath, QuinticLaneChange
+from fleet.paths import LinePath, Path, PolylinePath, QuinticLaneChange, SubPath
 from fleet.reference import ReferenceTrajectory
 from fleet.scenario import (
     Leader,
@@ -98,7 +98,10 @@ def reference_from_plan(plan: wire.Plan, period_s: float) -> ReferenceTrajectory
         case _:
             raise TypeError(f"unknown speed {type(plan.speed).__name__}")
     start = tuple(float(a) for a in plan.start_pose)
-    return plan_reference(start, path, speed, period_s, start_s=plan.start_delay_s)  # type: ignore[arg-type]
+    p = build_path(start, path)  # type: ignore[arg-type]
+    if plan.start_at_m > 0.0:
+        p = SubPath(p, plan.start_at_m)
+    return ReferenceTrajectory.plan(p, build_profile(p.length_m, speed), period_s, start_s=plan.start_delay_s)
 
 
 def plan_from_scenario_leader(leader: Leader, plan_id: int = 0) -> wire.Plan:

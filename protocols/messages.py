@@ -223,6 +223,9 @@ class Plan(Message, frozen=True, kw_only=True):
     path: PlanPath
     speed: PlanSpeed
     start_delay_s: Delay_s = 0.0
+    # resume the path this far along it (m of arc length from start_pose): a re-plan keeps the
+    # original path and only changes the speed over what is left
+    start_at_m: Annotated[float, msgspec.Meta(ge=0, le=1e7)] = 0.0
 
 
 # --- commands to one robot (tagged union on "type") ---------------------------------------------

@@ -312,3 +312,30 @@ def test_polyline_properties(points: list[tuple[float, float]], radius: float) -
         ds = p.length_m / 4000
         deficit = p.length_m - _chord_length(p, 4001)
         assert -1e-9 <= deficit <= p.length_m * ds**2 / radius**2 / 24.0 + 1e-9
+
+
+def test_subpath_resumes_a_path_and_arc_length_of_finds_the_point() -> None:
+    from fleet.paths import SubPath, arc_length_of
+
+    q = QuinticLaneChange((0.0, 0.0), 0.0, 6.0, 1.5, lead_in_m=0.3, lead_out_m=3.0)
+    sub = SubPath(q, 2.0)
+    assert sub.length_m == pytest.approx(q.length_m - 2.0)
+    for s in (0.0, 1.0, sub.length_m):
+        np.testing.assert_allclose(np.array(sub.sample(s)), np.array(q.sample(s + 2.0)), atol=1e-12)
+    x, y, _, _ = q.sample(3.7)
+    assert arc_length_of(q, float(x), float(y), step_m=0.001) == pytest.approx(3.7, abs=2e-3)
+    assert SubPath(q, 1e9).length_m == 0.0  # past the end: nothing left
+
+
+def test_a_plan_resumed_along_its_path_starts_there() -> None:
+    from fleet.planning import reference_from_plan
+    from protocols import messages as m
+
+    plan = m.Plan(plan_id=1, start_pose=(0.0, 0.0, 0.0), path=m.QuinticPath(length_m=6.0, offset_m=1.5, lead_in_m=0.3, lead_out_m=3.0),
+                  speed=m.TrapezoidSpeed(cruise_mps=0.15, accel_mps2=1.5), start_at_m=2.0)
+    ref = reference_from_plan(plan, 0.05)
+    full = QuinticLaneChange((0.0, 0.0), 0.0, 6.0, 1.5, lead_in_m=0.3, lead_out_m=3.0)
+    x, y, th, _ = full.sample(2.0)
+    assert (ref.x[0], ref.y[0], ref.theta[0]) == pytest.approx((float(x), float(y), float(th)), abs=1e-9)
+    assert ref.final_pose == pytest.approx(tuple(float(a) for a in full.sample(full.length_m)[:3]), abs=1e-9)
+    assert ref.v.max() == pytest.approx(0.15)
