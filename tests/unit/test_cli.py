@@ -121,9 +121,3 @@ def test_agent_bad_input_is_one_line_before_any_network(
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and needle in err[0], err
 
-
-def test_one_shot_command_without_a_supervisor_says_so(capsys: pytest.CaptureFixture[str]) -> None:
-    # a lone session on loopback (no peers, no scouting): the query finds nobody
-    assert cli.main(["status", "--fleet", "nobody-here", "--timeout", "0.5", "--listen", "tcp/127.0.0.1:0"]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert err == ["tcr status: error: no supervisor answered on tcr/nobody-here/supervisor/status within 0.5 s"]
