@@ -82,6 +82,16 @@ static void rollout(double x, double y, double th, const double *v, const double
     }
 }
 
+/* c_i = xi_nom(i+1) - A_i xi_nom(i) - B_i (u_nom(i) - u_r): the affine term that keeps the
+ * linear model exact along the nominal (3 states, 2 inputs) */
+static inline void affine_term(const double *A, const double *B, const double *xi, const double *xn,
+                               const double *u_nom, const double *u_r, double *c) {
+    double du0 = u_nom[0] - u_r[0], du1 = u_nom[1] - u_r[1];
+    for (int rr = 0; rr < 3; rr++)
+        c[rr] = xn[rr] - (A[3 * rr] * xi[0] + A[3 * rr + 1] * xi[1] + A[3 * rr + 2] * xi[2]) -
+                (B[2 * rr] * du0 + B[2 * rr + 1] * du1);
+}
+
 /*
  * build_qp(A, B, c, xi0, u_prev, qbar, rbar, nx, nu, Np, Nc, theta, f, H, g)   (H, g may be None)
  * fleet.mpc.CondensedLtvMpc.condense + the cost of solve():
@@ -246,10 +256,7 @@ static PyObject *follower_model(PyObject *self, PyObject *args) {
         Bi[2] = T * (-spb / rho); Bi[3] = 0.0;
         Bi[4] = 0.0;             Bi[5] = -T;
         double xi[3] = {er[i], ep[i], eb[i]}, xn[3] = {er[i + 1], ep[i + 1], eb[i + 1]};
-        double du0 = nom.p[2 * i] - ur.p[0], du1 = nom.p[2 * i + 1] - ur.p[1];
-        for (int rr = 0; rr < 3; rr++)
-            ci[rr] = xn[rr] - (Ai[3 * rr] * xi[0] + Ai[3 * rr + 1] * xi[1] + Ai[3 * rr + 2] * xi[2]) -
-                     (Bi[2 * rr] * du0 + Bi[2 * rr + 1] * du1);
+        affine_term(Ai, Bi, xi, xn, nom.p + 2 * i, ur.p, ci);
     }
     ret = Py_None;
     Py_INCREF(ret);
@@ -304,10 +311,7 @@ static PyObject *leader_model(PyObject *self, PyObject *args) {
         Bi[2] = T * s;  Bi[3] = 0.0;
         Bi[4] = 0.0;    Bi[5] = T;
         double xi[3] = {ex[i], ey[i], et[i]}, xn[3] = {ex[i + 1], ey[i + 1], et[i + 1]};
-        double du0 = nom.p[2 * i] - ur.p[0], du1 = nom.p[2 * i + 1] - ur.p[1];
-        for (int rr = 0; rr < 3; rr++)
-            ci[rr] = xn[rr] - (Ai[3 * rr] * xi[0] + Ai[3 * rr + 1] * xi[1] + Ai[3 * rr + 2] * xi[2]) -
-                     (Bi[2 * rr] * du0 + Bi[2 * rr + 1] * du1);
+        affine_term(Ai, Bi, xi, xn, nom.p + 2 * i, ur.p, ci);
     }
     ret = Py_None;
     Py_INCREF(ret);
