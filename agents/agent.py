@@ -22,7 +22,7 @@ from collections.abc import Callable
 import zenoh
 
 from agents.base import Base, SimBase
-from agents.console import error
+from agents.console import Parser, error
 from agents.core import AgentConfig, AgentCore, StepReport
 from agents.zenoh_cfg import add_zenoh_flags, open_session
 from fleet.errors import TcrError
@@ -38,7 +38,7 @@ STATUS_EVERY_S = 0.25  # wall-clock time between status publications (4 Hz, also
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=PROG, description="Run one robot's agent.")
+    p = Parser(prog=PROG, description="Run one robot's agent.")
     p.add_argument("--id", required=True, help="robot id (letters, digits, - and _)")
     p.add_argument("--fleet", required=True, help="fleet name (the key prefix tcr/<fleet>/)")
     p.add_argument("--config", metavar="ROBOT.toml", help="the robot's file: limits, MPC settings, start pose (deploy/robots/)")

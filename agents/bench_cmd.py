@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agents.console import Progress, error, table, write_json
+from agents.console import Parser, Progress, error, table, write_json
 from fleet.controllers import FollowerController, LeaderController
 from fleet.errors import TcrError
 from fleet.formation import Slot
@@ -39,7 +39,7 @@ TARGETS = {
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=PROG, description="Benchmark the control step.")
+    p = Parser(prog=PROG, description="Benchmark the control step.")
     p.add_argument("--scenario", default="paper-case1-corrected", help="closed-loop run to take instances from")
     p.add_argument("--baseline", type=int, default=150, metavar="N", help="instances for the cvxpy baseline (0 = skip)")
     p.add_argument("--repeat", type=int, default=3, metavar="R", help="replays of the instances per controller")

@@ -12,7 +12,6 @@ the lateness of its period starts (jitter); RSS is read from /proc. N = 50 is th
 
 from __future__ import annotations
 
-import argparse
 import math
 import os
 import time
@@ -20,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.console import error, table, write_json
+from agents.console import Parser, error, table, write_json
 from agents.demo import Fleet, scenario_text, wait_alive, wait_port
 from agents.request_cmd import ask
 from agents.zenoh_cfg import free_tcp_port, loopback_session
@@ -39,7 +38,7 @@ def rss_mb(pid: int) -> float | None:
 
 
 def latency_main(argv: list[str]) -> int:
-    p = argparse.ArgumentParser(prog="tcr bench latency", description="Parent pose -> follower command on loopback.")
+    p = Parser(prog="tcr bench latency", description="Parent pose -> follower command on loopback.")
     p.add_argument("--seconds", type=float, default=20.0)
     p.add_argument("--json", metavar="OUT")
     args = p.parse_args(argv)
@@ -103,7 +102,7 @@ def star_scenario(n: int) -> str:
 
 
 def fleet_main(argv: list[str]) -> int:
-    p = argparse.ArgumentParser(prog="tcr bench fleet", description="N agent processes in real time on this machine.")
+    p = Parser(prog="tcr bench fleet", description="N agent processes in real time on this machine.")
     p.add_argument("--agents", type=int, default=10)
     p.add_argument("--seconds", type=float, default=60.0)
     p.add_argument("--json", metavar="OUT")

@@ -6,6 +6,8 @@ import argparse
 import importlib
 import sys
 
+from agents.console import Parser
+
 #: subcommand -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("agents.demo", "the main job: a loopback fleet places, takes a joiner, recovers"),
@@ -24,7 +26,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = Parser(
         prog="tcr",
         description="tcr-fleet: formation placement and recovery of traffic cone robots",
     )

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import sys
 import tempfile
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any, NoReturn, TextIO
 
 
 class Progress:
@@ -79,3 +80,10 @@ def error(prog: str, message: str) -> int:
     """Print one clear line and return the exit code for errors."""
     print(f"{prog}: error: {message}", file=sys.stderr)
     return 2
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (no usage dump): `<prog>: error: <what is wrong>`, exit 2."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")

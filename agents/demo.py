@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from agents.console import error, table, write_json
+from agents.console import Parser, error, table, write_json
 from agents.request_cmd import ask
 from agents.zenoh_cfg import free_tcp_port, loopback_session
 from fleet.errors import TcrError
@@ -37,7 +37,7 @@ PROG = "tcr demo"
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=PROG, description="Run a loopback fleet: place, join, recover.")
+    p = Parser(prog=PROG, description="Run a loopback fleet: place, join, recover.")
     p.add_argument("--place", default="demo-place", help="placement scenario (file or shipped name)")
     p.add_argument("--recover", default="demo-recover", help="recovery scenario")
     p.add_argument("--joiner", default="tcr-4", help="id of the robot that joins mid-placement")

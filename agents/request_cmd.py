@@ -10,7 +10,7 @@ from pathlib import Path
 
 import zenoh
 
-from agents.console import error, table, write_json
+from agents.console import Parser, error, table, write_json
 from agents.zenoh_cfg import add_zenoh_flags, open_session
 from fleet.errors import TcrError
 from fleet.scenario import load_scenario
@@ -22,7 +22,7 @@ VERBS = ("place", "recover", "stop", "estop", "resume", "status")
 
 
 def build_parser(verb: str) -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=f"tcr {verb}", description=f"Ask the supervisor to {verb}.")
+    p = Parser(prog=f"tcr {verb}", description=f"Ask the supervisor to {verb}.")
     p.add_argument("--fleet", required=True)
     if verb in ("place", "recover"):
         p.add_argument("scenario", help="a scenario file or the name of a shipped one")

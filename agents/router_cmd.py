@@ -7,7 +7,7 @@ import signal
 import sys
 import threading
 
-from agents.console import error
+from agents.console import Parser, error
 from agents.zenoh_cfg import add_zenoh_flags, open_session
 from fleet.errors import TcrError
 
@@ -15,7 +15,7 @@ PROG = "tcr router"
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=PROG, description="Run a Zenoh router.")
+    p = Parser(prog=PROG, description="Run a Zenoh router.")
     add_zenoh_flags(p, default_listen="tcp/127.0.0.1:7447")
     p.set_defaults(mode="router")
     return p

@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from agents.console import Progress, error, table, write_json
+from agents.console import Parser, Progress, error, table, write_json
 from fleet.errors import TcrError
 from fleet.metrics import summary
 from fleet.scenario import load_scenario, shipped_scenarios
@@ -16,7 +16,7 @@ PROG = "tcr sim"
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=PROG, description="Simulate a scenario in one process.")
+    p = Parser(prog=PROG, description="Simulate a scenario in one process.")
     p.add_argument("scenario", nargs="?", help="a scenario file, or the name of a shipped one")
     p.add_argument("--list", action="store_true", help="list the shipped scenarios and exit")
     p.add_argument("--json", metavar="OUT", help="write the metrics as JSON ('-' for stdout)")

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import msgspec
 import zenoh
 
-from agents.console import error
+from agents.console import Parser, error
 from agents.zenoh_cfg import add_zenoh_flags, open_session
 from fleet.errors import TcrError
 from fleet.paths import arc_length_of
@@ -37,7 +37,7 @@ PROG = "tcr supervisor"
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=PROG, description="Run the fleet's supervisor.")
+    p = Parser(prog=PROG, description="Run the fleet's supervisor.")
     p.add_argument("--fleet", required=True)
     p.add_argument("--clock", default="realtime", choices=("realtime", "lockstep"))
     p.add_argument("--join-speed-factor", type=float, default=0.7, help="leader cruise speed x this after a newcomer joins")

@@ -121,3 +121,12 @@ def test_agent_bad_input_is_one_line_before_any_network(
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and needle in err[0], err
 
+
+
+@pytest.mark.parametrize("argv", [["sim", "--json"], ["agent", "--fleet", "f1"], ["bench", "--baseline", "x"], ["demo", "--clock", "fast"]])
+def test_bad_arguments_are_one_line(capsys: pytest.CaptureFixture[str], argv: list[str]) -> None:
+    with pytest.raises(SystemExit) as exc:
+        cli.main(argv)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"tcr {argv[0]}: error: "), err
