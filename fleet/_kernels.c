@@ -93,11 +93,12 @@ static inline void affine_term(const double *A, const double *B, const double *x
 }
 
 /*
- * build_qp(A, B, c, xi0, u_prev, qbar, rbar, nx, nu, Np, Nc, theta, f, H, g)   (H, g may be None)
- * fleet.mpc.CondensedLtvMpc.condense + the cost of solve():
+ * build_qp(A, B, c, xi0, u_prev, qbar, rbar, nx, nu, Np, Nc, theta, f, None, None)
+ * fleet.mpc.CondensedLtvMpc.condense:
  *   x(i+1) = A_i x(i) + B_i u~(i) + c_i,  u~(i) = u~(k-1) + sum_{l <= min(i, Nc-1)} du(l)
  *   theta (Np nx, nd), f (Np nx): Y = theta dU + f
- *   H[:nd, :nd] = 2 (theta' Qbar theta + Rbar),  g[:nd] = 2 theta' Qbar f   (H is nz x nz)
+ * The cost (H = 2 (theta' Qbar theta + Rbar), g) is left to numpy: BLAS builds it ~4x faster
+ * than a plain C loop did here. qbar and rbar are checked for size only; H, g must be None.
  * A is (nx, nx) (frozen) or (Np, nx, nx); B likewise; c is None or (Np, nx).
  */
 static PyObject *build_qp(PyObject *self, PyObject *args) {
@@ -106,10 +107,10 @@ static PyObject *build_qp(PyObject *self, PyObject *args) {
     if (!PyArg_ParseTuple(args, "OOOOOOOnnnnOOOO", &oA, &oB, &oc, &ox, &ou, &oq, &orr, &nx, &nu, &Np,
                           &Nc, &oth, &of, &oH, &og))
         return NULL;
-    Arr A = {0}, B = {0}, c = {0}, x0 = {0}, up = {0}, q = {0}, r = {0}, th = {0}, f = {0}, H = {0}, g = {0};
+    Arr A = {0}, B = {0}, c = {0}, x0 = {0}, up = {0}, q = {0}, r = {0}, th = {0}, f = {0};
     PyObject *ret = NULL;
     double *X = NULL, *Xn = NULL;
-    Py_ssize_t nd = nu * Nc, ncol = nd + 1, nz = nd + 1;
+    Py_ssize_t nd = nu * Nc, ncol = nd + 1;
     if (nx < 1 || nu < 1 || Np < 1 || Nc < 1 || Nc > Np) {
         PyErr_SetString(PyExc_ValueError, "build_qp: bad sizes");
         return NULL;
@@ -118,14 +119,16 @@ static PyObject *build_qp(PyObject *self, PyObject *args) {
         arr_get(ou, &up, 0, "u_prev") || arr_get(oq, &q, 0, "qbar") || arr_get(orr, &r, 0, "rbar") ||
         arr_get(oth, &th, 1, "theta") || arr_get(of, &f, 1, "f"))
         goto done;
-    int want_cost = oH != Py_None;
-    if (want_cost && (arr_get(oH, &H, 1, "H") || arr_get(og, &g, 1, "g"))) goto done;
+    if (oH != Py_None || og != Py_None) {
+        PyErr_SetString(PyExc_ValueError, "build_qp: H and g are built in numpy (BLAS); pass None");
+        goto done;
+    }
     if (oc != Py_None && arr_get(oc, &c, 0, "c")) goto done;
     int frozenA = A.n == nx * nx, frozenB = B.n == nx * nu;
     if ((!frozenA && arr_len(&A, Np * nx * nx, "A")) || (!frozenB && arr_len(&B, Np * nx * nu, "B")) ||
         (c.held && arr_len(&c, Np * nx, "c")) || arr_len(&x0, nx, "xi0") || arr_len(&up, nu, "u_prev") ||
         arr_len(&q, Np * nx, "qbar") || arr_len(&r, nd, "rbar") || arr_len(&th, Np * nx * nd, "theta") ||
-        arr_len(&f, Np * nx, "f") || (want_cost && (arr_len(&H, nz * nz, "H") || arr_len(&g, nz, "g"))))
+        arr_len(&f, Np * nx, "f"))
         goto done;
     X = calloc((size_t)(nx * ncol), sizeof(double));
     Xn = calloc((size_t)(nx * ncol), sizeof(double));
@@ -161,40 +164,13 @@ static PyObject *build_qp(PyObject *self, PyObject *args) {
         X = Xn;
         Xn = t;
     }
-    if (!want_cost) goto finished;
-    /* H = 2 (theta' Qbar theta + Rbar), g = 2 theta' Qbar f; row (i, rr) is nonzero only in its live columns */
-    for (Py_ssize_t a = 0; a < nd; a++) {
-        for (Py_ssize_t b = 0; b < nd; b++) H.p[a * nz + b] = 0.0;
-        g.p[a] = 0.0;
-    }
-    for (Py_ssize_t i = 0; i < Np; i++) {
-        Py_ssize_t live = (i < Nc - 1 ? i + 1 : Nc) * nu;
-        for (Py_ssize_t rr = 0; rr < nx; rr++) {
-            const double *restrict row = th.p + (i * nx + rr) * nd;
-            double w = q.p[i * nx + rr], fr = f.p[i * nx + rr];
-            if (w == 0.0) continue;
-            for (Py_ssize_t a = 0; a < live; a++) {
-                double ta = w * row[a];
-                double *restrict Ha = H.p + a * nz;
-                /* full rows (not just b >= a): a contiguous axpy the compiler vectorises */
-                for (Py_ssize_t b = 0; b < live; b++) Ha[b] += ta * row[b];
-                g.p[a] += ta * fr;
-            }
-        }
-    }
-    for (Py_ssize_t a = 0; a < nd; a++) {
-        for (Py_ssize_t b = 0; b < nd; b++) H.p[a * nz + b] *= 2.0;
-        H.p[a * nz + a] += 2.0 * r.p[a];
-        g.p[a] *= 2.0;
-    }
-finished:
     ret = Py_None;
     Py_INCREF(ret);
 done:
     free(X);
     free(Xn);
     arr_release(&A); arr_release(&B); arr_release(&c); arr_release(&x0); arr_release(&up);
-    arr_release(&q); arr_release(&r); arr_release(&th); arr_release(&f); arr_release(&H); arr_release(&g);
+    arr_release(&q); arr_release(&r); arr_release(&th); arr_release(&f);
     return ret;
 }
 
