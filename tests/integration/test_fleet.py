@@ -127,3 +127,20 @@ def test_lockstep_run_reproduces_tcr_sim(lockstep_fleet: LoopbackFleet) -> None:
             worst = max(worst, d)
     assert worst <= 1e-9, (worst, first)
     assert np.isfinite(worst)
+
+
+def test_garbage_on_every_agent_key_is_counted_and_dropped(fleet: LoopbackFleet) -> None:
+    from protocols import keys
+
+    fleet.up(CASE1, "paper-case1-corrected")
+    assert fleet.ask("place", m.PlaceRequest(scenario_toml=scenario_text("paper-case1-corrected"))).ok
+    until("tcr-2 following", lambda: fleet.robot("tcr-2").get("mode") == "follower", 10.0)
+    junk = [b"", b"\x00", b"\x01\xc1", b"\x01" + b"\x91" * 1000, b"\xff" * 70000, b"\x01\x81\xa4type\xa4nope"]
+    for key in (keys.cmd_key(fleet.name, "tcr-2"), keys.estop_key(fleet.name), keys.pose_key(fleet.name, "tcr-1")):
+        for payload in junk:
+            fleet.session.put(key, payload)
+    until("rejections counted in status", lambda: fleet.robot("tcr-2").get("rejected_messages", 0) >= 2 * len(junk), 10.0)
+    # still alive and following, with nothing applied from the junk
+    until("tcr-2 still following", lambda: fleet.robot("tcr-2").get("mode") == "follower", 5.0)
+    assert fleet.robot("tcr-2")["commands_received"] == {"AssignFollower": 1}
+    assert all(p.poll() is None for p in fleet.procs.values())
