@@ -105,6 +105,8 @@ def fleet_main(argv: list[str]) -> int:
     p = Parser(prog="tcr bench fleet", description="N agent processes in real time on this machine.")
     p.add_argument("--agents", type=int, default=10)
     p.add_argument("--seconds", type=float, default=60.0)
+    p.add_argument("--no-parent-sync", action="store_true",
+                   help="followers on fixed schedules instead of starting each period on the leader's pose")
     p.add_argument("--json", metavar="OUT")
     args = p.parse_args(argv)
     if args.agents < 2:
@@ -123,7 +125,8 @@ def fleet_main(argv: list[str]) -> int:
         wait_port(port, 10.0)
         procs.start("supervisor", "supervisor", "--fleet", name, "--connect", endpoint, "--mode", "client")
         for rid in ids:
-            procs.start(rid, "agent", "--id", rid, "--fleet", name, "--scenario", str(sc_path), "--connect", endpoint, "--mode", "client")
+            extra = ["--no-parent-sync"] if args.no_parent_sync else []
+            procs.start(rid, "agent", "--id", rid, "--fleet", name, "--scenario", str(sc_path), "--connect", endpoint, "--mode", "client", *extra)
         session = loopback_session(endpoint)
         wait_alive(session, name, set(ids), 120.0, procs)
         rep = ask(session, name, "place", m.PlaceRequest(scenario_toml=sc_path.read_text()), 30.0)
@@ -145,7 +148,7 @@ def fleet_main(argv: list[str]) -> int:
     missed = sum(last[r]["overruns"] - first.get(r, {}).get("overruns", 0) for r in ids if r in last)
     jit = [last[r]["jitter_p99_us"] for r in ids if r in last and last[r].get("jitter_p99_us") is not None]
     res = {
-        "agents": args.agents, "seconds": wall, "periods": periods, "missed_deadlines": missed,
+        "agents": args.agents, "parent_sync": not args.no_parent_sync, "seconds": wall, "periods": periods, "missed_deadlines": missed,
         "missed_pct": 100.0 * missed / max(1, periods), "jitter_p99_us_worst_agent": max(jit) if jit else None,
         "jitter_p99_us_median_agent": float(np.median(jit)) if jit else None,
         "rss_mb": {"median": float(np.median(rss)) if rss else None, "max": max(rss) if rss else None},
