@@ -88,8 +88,15 @@ class AgentCore:
         if pose.robot_id != self.parent_id:
             return
         with self._lock:
-            cur = self._parent.pose
-            if cur is None or pose.seq > cur.seq or pose.tick > cur.tick:
+            cur, cur_arrival = self._parent.pose, self._parent.arrival_s
+            # newer by sequence (or tick); or the one we hold has gone stale, e.g. because the
+            # parent restarted and counts from 1 again: take what it sends now
+            if (
+                cur is None
+                or pose.seq > cur.seq
+                or pose.tick > cur.tick
+                or arrival_s - cur_arrival > self.cfg.stale_after_s
+            ):
                 self._parent = _Parent(pose, arrival_s)
 
     def parent_pose(self) -> tuple[m.Pose | None, float]:

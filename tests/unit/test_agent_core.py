@@ -123,3 +123,14 @@ def test_stop_command_stops_and_resume_releases() -> None:
     assert seen[-1] == 0.0 and all(b <= a for a, b in zip(seen, seen[1:]))
     c.on_command(m.Resume(cmd_id=3))
     assert c.step(60 * T, (1.0, 0.0, 0.0), (0.0, 0.0)).mode == "leader"
+
+
+def test_a_restarted_parent_is_followed_again_once_the_old_pose_is_stale() -> None:
+    c = follower()
+    c.step(0.0, (-1.0, 0.0, 0.0), (0.0, 0.0))
+    c.on_parent_pose(pose_msg("tcr-1", 500, 0.0, 0.0, 0.0), arrival_s=0.0)
+    c.on_parent_pose(pose_msg("tcr-1", 3, 9.0, 9.0, 0.0), arrival_s=T)  # an old or replayed one: ignored
+    assert c.parent_pose()[0].seq == 500
+    c.on_parent_pose(pose_msg("tcr-1", 1, 0.1, 0.0, 0.0), arrival_s=1.0)  # restarted, counting from 1
+    assert c.parent_pose()[0].seq == 1
+    assert c.step(1.0, (-0.9, 0.0, 0.0), (0.0, 0.0)).mode == "follower"
