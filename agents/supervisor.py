@@ -54,7 +54,6 @@ class Formation:
     slots: dict[str, tuple[str, m.Slot]]  # follower -> (parent, slot)
     phase: str  # "place", "recover", "join"
     joined: list[str] = field(default_factory=list)
-    started_s: float = 0.0
 
 
 class Supervisor:
@@ -189,7 +188,7 @@ class Supervisor:
         slots = {f.id: (f.parent, m.Slot(rho_m=f.slot.rho_m, psi_rad=f.slot.psi_rad, beta_rad=f.slot.beta_rad)) for f in sc.followers}
         with self._lock:
             self.ticking = False  # lock-step: no tick until every member has its command
-            self.formation = Formation(sc, sc.leader.id, slots, phase, started_s=time.monotonic())
+            self.formation = Formation(sc, sc.leader.id, slots, phase)
         for rid, (parent, slot) in slots.items():
             self.send(rid, m.AssignFollower(cmd_id=self._next_cmd(), parent_id=parent, slot=slot), phase)
         self._plan_id += 1

@@ -93,21 +93,20 @@ static inline void affine_term(const double *A, const double *B, const double *x
 }
 
 /*
- * build_qp(A, B, c, xi0, u_prev, qbar, rbar, nx, nu, Np, Nc, theta, f, None, None)
+ * build_qp(A, B, c, xi0, u_prev, nx, nu, Np, Nc, theta, f)
  * fleet.mpc.CondensedLtvMpc.condense:
  *   x(i+1) = A_i x(i) + B_i u~(i) + c_i,  u~(i) = u~(k-1) + sum_{l <= min(i, Nc-1)} du(l)
  *   theta (Np nx, nd), f (Np nx): Y = theta dU + f
  * The cost (H = 2 (theta' Qbar theta + Rbar), g) is left to numpy: BLAS builds it ~4x faster
- * than a plain C loop did here. qbar and rbar are checked for size only; H, g must be None.
+ * than a plain C loop did here.
  * A is (nx, nx) (frozen) or (Np, nx, nx); B likewise; c is None or (Np, nx).
  */
 static PyObject *build_qp(PyObject *self, PyObject *args) {
-    PyObject *oA, *oB, *oc, *ox, *ou, *oq, *orr, *oth, *of, *oH, *og;
+    PyObject *oA, *oB, *oc, *ox, *ou, *oth, *of;
     Py_ssize_t nx, nu, Np, Nc;
-    if (!PyArg_ParseTuple(args, "OOOOOOOnnnnOOOO", &oA, &oB, &oc, &ox, &ou, &oq, &orr, &nx, &nu, &Np,
-                          &Nc, &oth, &of, &oH, &og))
+    if (!PyArg_ParseTuple(args, "OOOOOnnnnOO", &oA, &oB, &oc, &ox, &ou, &nx, &nu, &Np, &Nc, &oth, &of))
         return NULL;
-    Arr A = {0}, B = {0}, c = {0}, x0 = {0}, up = {0}, q = {0}, r = {0}, th = {0}, f = {0};
+    Arr A = {0}, B = {0}, c = {0}, x0 = {0}, up = {0}, th = {0}, f = {0};
     PyObject *ret = NULL;
     double *X = NULL, *Xn = NULL;
     Py_ssize_t nd = nu * Nc, ncol = nd + 1;
@@ -116,18 +115,14 @@ static PyObject *build_qp(PyObject *self, PyObject *args) {
         return NULL;
     }
     if (arr_get(oA, &A, 0, "A") || arr_get(oB, &B, 0, "B") || arr_get(ox, &x0, 0, "xi0") ||
-        arr_get(ou, &up, 0, "u_prev") || arr_get(oq, &q, 0, "qbar") || arr_get(orr, &r, 0, "rbar") ||
+        arr_get(ou, &up, 0, "u_prev") ||
         arr_get(oth, &th, 1, "theta") || arr_get(of, &f, 1, "f"))
         goto done;
-    if (oH != Py_None || og != Py_None) {
-        PyErr_SetString(PyExc_ValueError, "build_qp: H and g are built in numpy (BLAS); pass None");
-        goto done;
-    }
     if (oc != Py_None && arr_get(oc, &c, 0, "c")) goto done;
     int frozenA = A.n == nx * nx, frozenB = B.n == nx * nu;
     if ((!frozenA && arr_len(&A, Np * nx * nx, "A")) || (!frozenB && arr_len(&B, Np * nx * nu, "B")) ||
         (c.held && arr_len(&c, Np * nx, "c")) || arr_len(&x0, nx, "xi0") || arr_len(&up, nu, "u_prev") ||
-        arr_len(&q, Np * nx, "qbar") || arr_len(&r, nd, "rbar") || arr_len(&th, Np * nx * nd, "theta") ||
+        arr_len(&th, Np * nx * nd, "theta") ||
         arr_len(&f, Np * nx, "f"))
         goto done;
     X = calloc((size_t)(nx * ncol), sizeof(double));
@@ -170,7 +165,7 @@ done:
     free(X);
     free(Xn);
     arr_release(&A); arr_release(&B); arr_release(&c); arr_release(&x0); arr_release(&up);
-    arr_release(&q); arr_release(&r); arr_release(&th); arr_release(&f);
+    arr_release(&th); arr_release(&f);
     return ret;
 }
 

@@ -252,24 +252,29 @@ class FollowerController(_Base):
         for v in (lim.v_min, lim.v_max):
             for w in (0.0, lim.w_min, lim.w_max):
                 guesses.append(np.array([v, w]))
-        best: tuple[float, Command] | None = None
+        best: tuple[float, np.ndarray] | None = None  # (cost, guess)
+        last = None
         for g in guesses:
             nom = np.broadcast_to(np.clip(g, self._lo, self._hi), (self.params.horizon, 2)).copy()
             A, B, c = self._along_nominal(pose, parent_pose, v_l, w_l, nom, xi0, u_r)
             res = self.mpc.solve(xi0, u_prev, A, B, self._lo - u_r, self._hi - u_r, c=c, y_lo=self._y_lo)
+            last = (nom, res)
             if not res.ok:
                 continue
             useq = np.clip(u_r + res.u_tilde, self._lo, self._hi)
             cost = self._true_cost(pose, parent_pose, v_l, w_l, useq, xi0, res)
             if best is None or cost < best[0]:
-                self._nominal = None
-                best = (cost, self._finish(res, u_prev, u_r, xi0))
-                kept = self._nominal
+                best = (cost, nom)
         if best is None:  # every guess failed: hold u~(k-1), as any failed solve does
             res = self.mpc.solve(xi0, u_prev, np.eye(3), np.zeros((3, 2)), self._lo - u_r, self._hi - u_r)
             return self._finish(res, u_prev, u_r, xi0)
-        self._nominal = kept
-        return best[1]
+        nom, res = last  # type: ignore[misc]
+        if nom is not best[1]:
+            # solve the winner's QP again, so the solver's warm start and last_qp() are the QP
+            # this command comes from (one solver serves all the guesses)
+            A, B, c = self._along_nominal(pose, parent_pose, v_l, w_l, best[1], xi0, u_r)
+            res = self.mpc.solve(xi0, u_prev, A, B, self._lo - u_r, self._hi - u_r, c=c, y_lo=self._y_lo)
+        return self._finish(res, u_prev, u_r, xi0)
 
     def _true_cost(self, pose, parent_pose, v_l, w_l, useq, xi0, res) -> float:
         xi = self._predict(pose, parent_pose, v_l, w_l, useq, xi0)[0][1:]

@@ -332,7 +332,7 @@ class CondensedLtvMpc:
             theta, f = self._theta, self._f
             A, B, xi0, u_prev = (np.ascontiguousarray(x, dtype=float) for x in (A, B, xi0, u_prev))
             c = None if c is None else np.ascontiguousarray(c, dtype=float)
-            self._kernel(A, B, c, xi0, u_prev, self._qbar, self._rbar, nx, nu, Np, Nc, theta, f, None, None)
+            self._kernel(A, B, c, xi0, u_prev, nx, nu, Np, Nc, theta, f)
         else:
             theta, f = self.condense(xi0, u_prev, A, B, c)
         # cost: J = (Theta dU + f)' Qbar (Theta dU + f) + dU' Rbar dU + rho eps^2

@@ -5,7 +5,6 @@ from __future__ import annotations
 import os
 import signal
 
-import numpy as np
 import pytest
 
 from fleet.scenario import load_scenario
@@ -126,7 +125,6 @@ def test_lockstep_run_reproduces_tcr_sim(lockstep_fleet: LoopbackFleet) -> None:
                 first = (tr.id, k, (p.x_m, p.y_m, p.theta_rad), tuple(tr.pose[k]))
             worst = max(worst, d)
     assert worst <= 1e-9, (worst, first)
-    assert np.isfinite(worst)
 
 
 def test_garbage_on_every_agent_key_is_counted_and_dropped(fleet: LoopbackFleet) -> None:

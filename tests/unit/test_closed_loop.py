@@ -61,8 +61,9 @@ def test_faithful_cases_fail_as_notes_md_says(runs: dict[str, dict]) -> None:
         assert abs(r["final_error"]["rho_m"]) > 1.0
 
 
-def test_placement_keeps_robots_apart_and_settles(runs: dict[str, dict]) -> None:
-    out = runs["placement"]
+@pytest.mark.parametrize("name", ["placement", "demo-place", "demo-recover"])
+def test_robots_of_radius_keep_apart_and_settle(runs: dict[str, dict], name: str) -> None:
+    out = runs[name]
     assert out["min_separation_m"] is not None and out["min_separation_m"] >= 0.0
     for r in followers(out):
-        assert r["settle_s"] is not None, r
+        assert r["settle_s"] is not None, (name, r)
