@@ -44,7 +44,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", metavar="ROBOT.toml", help="the robot's file: limits, MPC settings, start pose (deploy/robots/)")
     p.add_argument("--scenario", default="paper-case1-corrected", help="without --config: the scenario whose limits and MPC settings this robot uses")
     p.add_argument("--pose", default=None, help="start pose x,y,theta of the simulated base (default: the scenario's, by id)")
-    p.add_argument("--base", default="sim", choices=("sim",), help="the base driver (serial drivers come later)")
+    p.add_argument("--base", default="sim", metavar="sim|create2:URL", help="the base: the simulated one, or an iRobot Create 2 on a pyserial URL (a device path, a pty, loop://, socket://host:port)")
+    p.add_argument("--gnss", default=None, metavar="nmea:URL", help="an NMEA 0183 GNSS receiver on a pyserial URL (needs [gnss] in --config)")
     p.add_argument("--clock", default="realtime", choices=("realtime", "lockstep"))
     p.add_argument("--stale-periods", type=float, default=None, help="parent pose age (periods) that stops a follower (default 3)")
     p.add_argument("--max-seconds", type=float, default=0.0, help="exit after this long (0 = run until stopped)")
@@ -175,7 +176,7 @@ class AgentNode:
             plan_id=c.plan_id,
             error=rep.error,
             pose_age_s=rep.parent_age_s,
-            faults=sorted(c.faults),
+            faults=sorted(c.faults | self.base.faults())[:64],
             rejected_messages=self.rejected_total(),
             overruns=self.overruns,
             commands_received=dict(c.commands_received),
@@ -191,6 +192,9 @@ class AgentNode:
             jitter_p99_us=j99,
             pose_to_command_p50_us=c50,
             pose_to_command_p99_us=c99,
+            quality=self.base.quality(),
+            pose_std_m=self.base.pose_std_m(),
+            commands_refused=dict(c.commands_refused),
         )
 
     def rejected_total(self) -> int:
@@ -210,13 +214,16 @@ class AgentNode:
 
     # ------------------------------------------------------------------ one period
     def period(self, now_s: float, tick: int = -1) -> StepReport:
+        self.base.sense(now_s)
         pose, applied = self.base.pose(), self.base.applied()
+        pose_ok, base_faults = self.base.pose_ok(now_s), self.base.faults()
+        self.core.pose_ok = pose_ok  # before the commands are applied: a placement needs a good fix
         self.seq += 1
         self._last_pose = codec.encode(
             m.Pose(
                 robot_id=self.rid, seq=self.seq, stamp_ns=time.monotonic_ns(),
                 x_m=pose[0], y_m=pose[1], theta_rad=pose[2],
-                v_mps=applied[0], omega_radps=applied[1], quality="sim", tick=tick,
+                v_mps=applied[0], omega_radps=applied[1], quality=self.base.quality(), tick=tick,
             )
         )
         self._pub_pose.put(self._last_pose)
@@ -225,7 +232,10 @@ class AgentNode:
         if self.lockstep and self.core.role == "follower":
             self._wait_parent_tick(tick)
         t0 = time.monotonic_ns()
-        rep = self.core.step(now_s, pose, applied)
+        latched = self.core.base_fault
+        rep = self.core.step(now_s, pose, applied, pose_ok, base_faults)
+        if latched is not None and self.core.base_fault is None:
+            self.base.rearm()  # an operator's Resume cleared a latched base fault
         t1 = time.monotonic_ns()
         self._step_us.append((t1 - t0) / 1e3)
         if rep.mode == "follower" and not self.lockstep:

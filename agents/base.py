@@ -13,6 +13,30 @@ from fleet.kinematics import InputLimits, step
 
 
 class Base(Protocol):
+    def sense(self, now_s: float) -> None:
+        """Read the devices for this period (odometry, fixes) before pose() is asked."""
+        ...
+
+    def quality(self) -> str:
+        """Where the pose comes from (protocols.messages.Quality)."""
+        ...
+
+    def pose_ok(self, now_s: float) -> bool:
+        """Is the pose good enough to move on (fix gate passed, base healthy)?"""
+        ...
+
+    def faults(self) -> set[str]:
+        """What the devices report wrong now (a port lost, the base fell to Passive, ...)."""
+        ...
+
+    def rearm(self) -> None:
+        """After an operator's Resume of a latched base fault: make the base drivable again."""
+        ...
+
+    def pose_std_m(self) -> float | None:
+        """The own position's standard deviation, None where exact."""
+        ...
+
     def pose(self) -> tuple[float, float, float]:
         """(x_m, y_m, theta_rad) in the fleet's local east-north plane."""
         ...
@@ -40,6 +64,24 @@ class SimBase:
         self._limits = limits
         self._cmd = (0.0, 0.0)
         self._applied = (0.0, 0.0)
+
+    def sense(self, now_s: float) -> None:
+        """Nothing to read: the simulated base knows its pose exactly."""
+
+    def quality(self) -> str:
+        return "sim"
+
+    def pose_ok(self, now_s: float) -> bool:
+        return True
+
+    def faults(self) -> set[str]:
+        return set()
+
+    def rearm(self) -> None:
+        """Nothing to re-arm."""
+
+    def pose_std_m(self) -> float | None:
+        return None
 
     def pose(self) -> tuple[float, float, float]:
         return self._pose

@@ -26,6 +26,10 @@ from fleet.planning import reference_from_plan
 from fleet.reference import ReferenceTrajectory
 from protocols import messages as m
 
+#: base faults that latch a stop until a Resume: the Create 2 fell back to Passive (a wheel drop,
+#: a cliff, the charger), so its motors are off and it ignores drive commands
+LATCHING = frozenset({"passive", "wheel_drop"})
+
 
 @dataclass(frozen=True)
 class AgentConfig:
@@ -79,6 +83,9 @@ class AgentCore:
         self.estop = False
         self.commands_received: Counter[str] = Counter()
         self.faults: set[str] = set()
+        self.commands_refused: Counter[str] = Counter()
+        self.pose_ok = True  # the base's pose is good enough to move on (fix gate, healthy base)
+        self.base_fault: str | None = None  # a base fault latched until a Resume (e.g. Passive)
         self.last = StepReport("idle", 0.0, 0.0)
         self._out = (0.0, 0.0)
 
@@ -109,13 +116,36 @@ class AgentCore:
         self._inbox.append(cmd)
 
     # ------------------------------------------------------------------ the period
-    def step(self, now_s: float, pose: tuple[float, float, float], applied: tuple[float, float]) -> StepReport:
-        """One control period at time now_s (the receiver's monotonic clock, or the tick time)."""
+    def step(
+        self,
+        now_s: float,
+        pose: tuple[float, float, float],
+        applied: tuple[float, float],
+        pose_ok: bool = True,
+        base_faults: frozenset[str] | set[str] = frozenset(),
+    ) -> StepReport:
+        """One control period at time now_s (the receiver's monotonic clock, or the tick time).
+
+        pose_ok: the own pose is good enough to move on (for a robot on GNSS: the fix gate
+        passes); without it a robot with a role stops in a controlled way and goes on when it
+        returns, and a placement that has not started is refused. base_faults from
+        LATCHING (the base fell back to Passive: wheel drop, cliff) latch a stop until Resume."""
+        self.pose_ok = pose_ok
+        latched = base_faults & LATCHING
+        if latched and self.base_fault is None:
+            self.base_fault = sorted(latched)[0]
+            self.faults.add(f"base_{self.base_fault}")
         self.apply_pending()
         if self.estop:
             return self._report("estop", 0.0, 0.0)
+        if self.base_fault is not None:
+            return self._report("stopped", 0.0, 0.0)  # the base has stopped its motors itself
         if self.stopped_by_command:
             return self._stop_towards_zero("stopping" if self._moving() else "stopped")
+        if not pose_ok and self.role in ("leader", "follower"):
+            self.faults.add("pose_not_ok")
+            return self._stop_towards_zero("stopping" if self._moving() else "stopped")
+        self.faults.discard("pose_not_ok")
         if self.role == "leader" and self._ref is not None and self._leader is not None:
             window = self._ref.window(self._k, self._leader.params.horizon + 1)
             cmd = self._leader.step(pose, window, applied)
@@ -152,11 +182,19 @@ class AgentCore:
                 self.estop = False
                 self.stopped_by_command = False
                 self.faults.discard("estop")
+                if self.base_fault is not None:
+                    self.faults.discard(f"base_{self.base_fault}")
+                    self.base_fault = None
             case m.Stop():
                 self.stopped_by_command = True
             case m.Release():
                 self._set_role("none")
+            case m.AssignLeader() | m.AssignFollower() if not self.pose_ok:
+                # never start a placement without a good own pose (a fix through the gate)
+                self.commands_refused[type(cmd).__name__] += 1
+                self.faults.add("refused_no_fix")
             case m.AssignLeader(plan=plan) | m.ReplacePlan(plan=plan):
+                self.faults.discard("refused_no_fix")
                 if self.role != "leader" or self._leader is None:
                     self._set_role("leader")
                     self._leader = LeaderController(self.cfg.leader_params)
@@ -164,6 +202,7 @@ class AgentCore:
                 self.plan_id = plan.plan_id
                 self._k = 0
             case m.AssignFollower(parent_id=parent, slot=s):
+                self.faults.discard("refused_no_fix")
                 slot = Slot(s.rho_m, s.psi_rad, s.beta_rad)
                 if self.role == "follower" and self._follower is not None and self.parent_id == parent:
                     self._follower.set_slot(slot)

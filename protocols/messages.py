@@ -341,6 +341,11 @@ class Status(Message, frozen=True, kw_only=True):
     jitter_p99_us: Annotated[float, msgspec.Meta(ge=0, le=1e9)] | None = None
     pose_to_command_p50_us: Annotated[float, msgspec.Meta(ge=0, le=1e9)] | None = None
     pose_to_command_p99_us: Annotated[float, msgspec.Meta(ge=0, le=1e9)] | None = None
+    # where the own pose comes from (a robot on GNSS: the fix gate's verdict), the position's
+    # standard deviation (m) and roles refused for want of a good fix, by command type
+    quality: Quality = "sim"
+    pose_std_m: Annotated[float, msgspec.Meta(ge=0, le=1e7)] | None = None
+    commands_refused: Annotated[dict[CommandName, Count], msgspec.Meta(max_length=64)] = {}
 
 
 # --- supervisor queries (tagged union on "type"; the tag is the verb of the queryable) --------

@@ -134,3 +134,54 @@ def test_a_restarted_parent_is_followed_again_once_the_old_pose_is_stale() -> No
     c.on_parent_pose(pose_msg("tcr-1", 1, 0.1, 0.0, 0.0), arrival_s=1.0)  # restarted, counting from 1
     assert c.parent_pose()[0].seq == 1
     assert c.step(1.0, (-0.9, 0.0, 0.0), (0.0, 0.0)).mode == "follower"
+
+
+# --- a robot on real devices: the own pose's quality and the base's faults --------------------
+
+
+def test_no_placement_without_a_good_fix() -> None:
+    c = core("tcr-2")
+    c.step(0.0, (0.0, 0.0, 0.0), (0.0, 0.0), pose_ok=False)
+    c.on_command(m.AssignFollower(cmd_id=1, parent_id="tcr-1", slot=m.Slot(rho_m=1.0, psi_rad=math.pi, beta_rad=0.0)))
+    rep = c.step(T, (0.0, 0.0, 0.0), (0.0, 0.0), pose_ok=False)
+    assert c.role == "none" and rep.mode == "idle"
+    assert c.commands_refused == {"AssignFollower": 1} and "refused_no_fix" in c.faults
+    # the supervisor asks again once the fix is good: taken
+    c.step(2 * T, (0.0, 0.0, 0.0), (0.0, 0.0), pose_ok=True)
+    c.on_command(m.AssignFollower(cmd_id=2, parent_id="tcr-1", slot=m.Slot(rho_m=1.0, psi_rad=math.pi, beta_rad=0.0)))
+    c.step(3 * T, (0.0, 0.0, 0.0), (0.0, 0.0), pose_ok=True)
+    assert c.role == "follower" and "refused_no_fix" not in c.faults
+
+
+def test_a_lost_fix_mid_run_stops_within_the_limits_and_the_run_goes_on_when_it_returns() -> None:
+    c = follower()
+    c.step(0.0, (-1.0, 0.0, 0.0), (0.0, 0.0))
+    c._out = (0.5, 0.0)
+    prev, k = (0.5, 0.0), 1
+    while prev != (0.0, 0.0):
+        c.on_parent_pose(pose_msg("tcr-1", k, 0.0, 0.0, 0.0), arrival_s=k * T)
+        rep = c.step(k * T, (-1.0, 0.0, 0.0), prev, pose_ok=False)
+        assert rep.mode in ("stopping", "stopped")
+        assert abs(rep.v_mps - prev[0]) <= SC.limits.accel_mps2 * T + 1e-12
+        prev, k = (rep.v_mps, rep.omega_radps), k + 1
+    assert "pose_not_ok" in c.faults and c.role == "follower"
+    assert k - 1 <= math.ceil(0.5 / (SC.limits.accel_mps2 * T))
+    c.on_parent_pose(pose_msg("tcr-1", k, 0.0, 0.0, 0.0), arrival_s=k * T)
+    assert c.step(k * T, (-1.0, 0.0, 0.0), (0.0, 0.0), pose_ok=True).mode == "follower"
+    assert "pose_not_ok" not in c.faults
+
+
+def test_a_base_fallen_to_passive_latches_until_resume() -> None:
+    c = follower()
+    c.apply_pending()
+    c.on_parent_pose(pose_msg("tcr-1", 1, 0.0, 0.0, 0.0), arrival_s=0.0)
+    assert c.step(0.0, (-1.0, 0.0, 0.0), (0.0, 0.0)).mode == "follower"
+    rep = c.step(T, (-1.0, 0.0, 0.0), (0.0, 0.0), base_faults={"passive"})
+    assert (rep.mode, rep.v_mps, rep.omega_radps) == ("stopped", 0.0, 0.0)
+    assert "base_passive" in c.faults
+    # the base recovered by itself: still latched, nothing moves
+    c.on_parent_pose(pose_msg("tcr-1", 2, 0.0, 0.0, 0.0), arrival_s=2 * T)
+    assert c.step(2 * T, (-1.0, 0.0, 0.0), (0.0, 0.0)).mode == "stopped"
+    c.on_command(m.Resume(cmd_id=9))
+    assert c.step(2 * T, (-1.0, 0.0, 0.0), (0.0, 0.0)).mode == "follower"
+    assert "base_passive" not in c.faults
