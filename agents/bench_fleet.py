@@ -51,7 +51,7 @@ def latency_main(argv: list[str]) -> int:
     try:
         procs.start("router", "router", "--listen", endpoint)
         wait_port(port, 10.0)
-        procs.start("supervisor", "supervisor", "--fleet", name, "--connect", endpoint)
+        procs.start("supervisor", "supervisor", "--fleet", name, "--connect", endpoint, "--report-dir", str(out / "as-placed"))
         for rid in ("tcr-1", "tcr-2"):
             procs.start(rid, "agent", "--id", rid, "--fleet", name, "--scenario", "paper-case1-corrected", "--connect", endpoint)
         session = loopback_session(endpoint)
@@ -123,7 +123,7 @@ def fleet_main(argv: list[str]) -> int:
     try:
         procs.start("router", "router", "--listen", endpoint)
         wait_port(port, 10.0)
-        procs.start("supervisor", "supervisor", "--fleet", name, "--connect", endpoint, "--mode", "client")
+        procs.start("supervisor", "supervisor", "--fleet", name, "--connect", endpoint, "--mode", "client", "--report-dir", str(out / "as-placed"))
         for rid in ids:
             extra = ["--no-parent-sync"] if args.no_parent_sync else []
             procs.start(rid, "agent", "--id", rid, "--fleet", name, "--scenario", str(sc_path), "--connect", endpoint, "--mode", "client", *extra)

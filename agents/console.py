@@ -63,12 +63,17 @@ def write_json(path: str | os.PathLike[str], data: Any) -> Path:
         json.dump(data, sys.stdout, indent=2)
         sys.stdout.write("\n")
         return out
+    return write_text_atomic(out, json.dumps(data, indent=2) + "\n")
+
+
+def write_text_atomic(path: str | os.PathLike[str], text: str) -> Path:
+    """Write a text file atomically: a temp file beside it, then a rename."""
+    out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "w") as fh:
-            json.dump(data, fh, indent=2)
-            fh.write("\n")
+            fh.write(text)
         os.replace(tmp, out)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

@@ -13,17 +13,23 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import signal
 import sys
 import threading
 import time
 from collections import Counter
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import msgspec
 import zenoh
 
+from agents.as_placed_report import write_report
 from agents.console import Parser, error
+from fleet.as_placed import DEFAULT_TOL_M, PlacementWatch, targets
+from fleet.formation import Slot as GeoSlot
+from fleet.formation import desired_pose
 from agents.zenoh_cfg import add_zenoh_flags, open_session
 from fleet.errors import TcrError
 from fleet.paths import arc_length_of
@@ -43,8 +49,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--join-speed-factor", type=float, default=0.7, help="leader cruise speed x this after a newcomer joins")
     p.add_argument("--join-spacing-m", type=float, default=1.0, help="rho step from the last slot to a newcomer's")
     p.add_argument("--max-seconds", type=float, default=0.0)
+    p.add_argument("--report-dir", default=None, help="where the as-placed report of each completed placement goes (default $XDG_STATE_HOME/tcr-fleet/as-placed)")
+    p.add_argument("--placed-tol-m", type=float, default=DEFAULT_TOL_M, help="a cone is placed when within this of its target (m)")
+    p.add_argument("--placed-hold-s", type=float, default=3.0, help="... and has stayed there this long")
     add_zenoh_flags(p)
     return p
+
+
+def default_report_dir() -> Path:
+    state = os.environ.get("XDG_STATE_HOME") or str(Path.home() / ".local" / "state")
+    return Path(state) / "tcr-fleet" / "as-placed"
 
 
 @dataclass
@@ -94,6 +108,11 @@ class Supervisor:
         ]
         self._joins: list[str] = []
         self._stop = threading.Event()
+        self.report_dir = default_report_dir()
+        self.placed_tol_m, self.placed_hold_s = DEFAULT_TOL_M, 3.0
+        self.watch: PlacementWatch | None = None  # the placement under way (its as-placed record)
+        self._targets: dict[str, tuple[float, float, float]] = {}
+        self.reports: list[dict[str, str]] = []
 
     # ------------------------------------------------------------------ callbacks
     def _on_alive(self, sample: zenoh.Sample) -> None:
@@ -199,6 +218,12 @@ class Supervisor:
             if p is not None:
                 plan = msgspec.structs.replace(plan, start_pose=(p.x_m, p.y_m, p.theta_rad))
         self.send(sc.leader.id, m.AssignLeader(cmd_id=self._next_cmd(), plan=plan), phase)
+        with self._lock:
+            if phase == "place":
+                self._targets = targets(sc)
+                self.watch = PlacementWatch(sc.name, self._targets, sc.leader.id, time.monotonic(), self.placed_tol_m, self.placed_hold_s)
+            else:
+                self.watch = None
         return m.Reply(ok=True, message=f"{phase}: {sc.name}, leader {sc.leader.id}, {len(slots)} followers", data={"plan_id": self._plan_id})
 
     def join(self, rid: str) -> None:
@@ -214,6 +239,12 @@ class Supervisor:
             slot = m.Slot(rho_m=self.join_spacing_m, psi_rad=math.pi, beta_rad=0.0)
         f.slots[rid] = (f.leader, slot)
         f.joined.append(rid)
+        with self._lock:
+            w = self.watch
+            if w is not None and f.leader in self._targets:  # the newcomer's cone joins the record
+                tgt = desired_pose(self._targets[f.leader], GeoSlot(slot.rho_m, slot.psi_rad, slot.beta_rad))
+                self._targets[rid] = tgt
+                w.add_cone(rid, "follower", tgt)
         self.send(rid, m.AssignFollower(cmd_id=self._next_cmd(), parent_id=f.leader, slot=slot), "join")
         self._plan_id += 1
         self.send(f.leader, m.ReplacePlan(cmd_id=self._next_cmd(), plan=self._join_plan(f)), "join")
@@ -260,6 +291,10 @@ class Supervisor:
                 },
                 "robots": {rid: msgspec.to_builtins(st) for rid, st in self.status.items()},
                 "commands_sent": {rid: dict(c) for rid, c in self.sent.items()},
+                "as_placed": None if self.watch is None else {
+                    "name": self.watch.name, "completed_s": self.watch.completed_s, "cones": self.watch.rows(),
+                },
+                "reports": list(self.reports),
             }
 
     # ------------------------------------------------------------------ the supervisor's loop
@@ -270,6 +305,7 @@ class Supervisor:
                 joins, self._joins = self._joins, []
             for rid in joins:
                 self.join(rid)
+            self._watch_placement()
             if self.lockstep and self.formation is not None:
                 if not self.ticking:
                     self.ticking = self._all_commands_arrived()
@@ -281,6 +317,26 @@ class Supervisor:
                 self._stop.wait(0.02)
             if max_s and time.monotonic() - start >= max_s:
                 break
+
+    def _watch_placement(self) -> None:
+        """Feed the as-placed record; write the report once the placement is complete."""
+        with self._lock:
+            w = self.watch
+            if w is None or w.completed_s is not None:
+                return
+            now = time.monotonic()
+            for rid, p in self.poses.items():
+                w.add(rid, now, p.x_m, p.y_m, p.quality)
+            done = w.complete(now)
+        if done:
+            try:
+                paths = write_report(w, self.report_dir)
+            except OSError as err:
+                print(f"{PROG}: cannot write the as-placed report to {self.report_dir}: {err}", file=sys.stderr, flush=True)
+                return
+            with self._lock:
+                self.reports.append({k: str(v) for k, v in paths.items()})
+            print(f"{PROG}: placement {w.name} complete after {w.completed_s:.1f} s; as-placed report {paths['md']}", file=sys.stderr, flush=True)
 
     def _all_commands_arrived(self) -> bool:
         """Each member's own count of received commands (its status queryable) covers what was
@@ -333,6 +389,9 @@ def main(argv: list[str]) -> int:
     except (TcrError, ProtocolError, ValueError) as err:
         return error(PROG, str(err))
     sup = Supervisor(session, args.fleet, args.clock == "lockstep", args.join_speed_factor, args.join_spacing_m)
+    if args.report_dir:
+        sup.report_dir = Path(args.report_dir)
+    sup.placed_tol_m, sup.placed_hold_s = args.placed_tol_m, args.placed_hold_s
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: sup.stop())
     print(f"{PROG}: fleet {args.fleet} ({args.clock}) ready", file=sys.stderr, flush=True)

@@ -57,7 +57,10 @@ class LoopbackFleet:
         """Router, supervisor, agents (id, extra args) and a session of our own; all alive."""
         self.start("router", "router", "--listen", self.endpoint)
         wait_port(self.port, 10.0)
-        self.start("supervisor", "supervisor", "--fleet", self.name, "--clock", self.clock, "--connect", self.endpoint)
+        self.start(
+            "supervisor", "supervisor", "--fleet", self.name, "--clock", self.clock, "--connect", self.endpoint,
+            "--report-dir", str(self.tmp / "as-placed"),
+        )
         for rid, extra in robots:
             self.agent(rid, scenario, extra)
         self.session = loopback_session(self.endpoint)

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import csv
 import os
 import signal
+from pathlib import Path
 
 import pytest
 
@@ -40,6 +42,12 @@ def test_placement_with_three_agents_converges_and_status_tells_the_truth(fleet:
         p = fleet.last_pose(rid)
         assert p is not None and abs(r["x_m"] - p.x_m) < 0.2
     assert st["robots"]["tcr-1"]["role"] == "leader"
+    # once every robot stands on its target, the supervisor writes the as-placed report
+    reports = until("the as-placed report", lambda: fleet.status()["reports"], 60.0, 0.25)
+    rows = list(csv.DictReader(Path(reports[0]["csv"]).read_text().splitlines()))
+    assert [r["robot_id"] for r in rows] == ["tcr-1", "tcr-2", "tcr-3"]
+    assert all(float(r["deviation_m"]) <= 0.05 and r["fix_quality"] == "sim" for r in rows), rows
+    assert Path(reports[0]["md"]).read_text().startswith("# As placed: paper-case1-corrected")
 
 
 def test_join_mid_placement_replans_the_leader_only(fleet: LoopbackFleet) -> None:
