@@ -14,6 +14,7 @@ from typing import Annotated, Literal
 import msgspec
 
 from fleet.errors import ConfigError
+from fleet.gnss_gate import GnssConfig
 from fleet.scenario import Limits, MpcConfig, Pose, RobotId, _Config, decode_toml
 
 
@@ -44,6 +45,7 @@ class RobotFile(_Config, kw_only=True):
     mpc: MpcConfig
     base: BaseConfig = BaseConfig()
     estimator: EstimatorConfig = EstimatorConfig()
+    gnss: GnssConfig | None = None  # needed for `tcr agent --gnss nmea:URL`
 
 
 def load_robot(path: str | os.PathLike[str]) -> RobotFile:
