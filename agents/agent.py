@@ -10,6 +10,7 @@ busy spin) or once per tick in lock-step simulation.
 from __future__ import annotations
 
 import argparse
+import math
 import queue
 import signal
 import statistics
@@ -27,7 +28,8 @@ from agents.core import AgentConfig, AgentCore, StepReport
 from agents.zenoh_cfg import add_zenoh_flags, open_session
 from fleet.errors import TcrError
 from fleet.scenario import load_scenario
-from fleet.robot import load_robot
+from fleet.kinematics import InputLimits
+from fleet.robot import RobotFile, load_robot
 from fleet.sim import controller_params, params_from
 from protocols import codec, keys
 from protocols import messages as m
@@ -351,6 +353,54 @@ class AgentNode:
         self.base.close()
 
 
+def make_base(args: argparse.Namespace, rf: RobotFile | None, pose: tuple[float, float, float], limits: InputLimits) -> Base:
+    """--base sim | create2:URL and --gnss nmea:URL, checked before any device is opened."""
+    if args.base == "sim":
+        if args.gnss is not None:
+            raise TcrError("--gnss: a simulated base knows its pose; GNSS goes with --base create2:URL")
+        return SimBase(pose, limits)
+    kind, _, url = args.base.partition(":")
+    if kind != "create2" or not url:
+        raise TcrError(f"--base: expected sim or create2:URL (a device path, loop://, socket://host:port), got {args.base!r}")
+    if args.clock == "lockstep":
+        raise TcrError("--clock lockstep: steps a simulated base; a real base runs in real time")
+    from agents.device_base import DeviceBase
+    from agents.devices.create2 import Create2Driver
+    from agents.devices.gnss import GnssDriver
+    from fleet.diffdrive import DiffDrive
+    from fleet.estimator import EstimatorParams
+    from fleet.robot import BaseConfig, EstimatorConfig
+
+    bc = rf.base if rf is not None else BaseConfig()
+    ec = rf.estimator if rf is not None else EstimatorConfig()
+    gnss_url = None
+    if args.gnss is not None:
+        gkind, _, gnss_url = args.gnss.partition(":")
+        if gkind != "nmea" or not gnss_url:
+            raise TcrError(f"--gnss: expected nmea:URL, got {args.gnss!r}")
+        if rf is None or rf.gnss is None:
+            raise TcrError("--gnss: the robot file (--config) needs a [gnss] table: origin_lat_deg, origin_lon_deg, heading")
+    diff = DiffDrive(bc.wheelbase_m, bc.wheel_max_mps)
+    driver = Create2Driver(url, diff, deadman_s=bc.deadman_s, mode=bc.oi_mode)
+    gnss = None if gnss_url is None or rf is None or rf.gnss is None else GnssDriver(gnss_url, rf.gnss)
+    driver.open()
+    try:
+        if gnss is not None:
+            gnss.open()
+    except BaseException:
+        driver.close()
+        raise
+    params = EstimatorParams(
+        wheelbase_m=bc.wheelbase_m, wheel_noise_frac=ec.wheel_noise_frac,
+        heading_walk_rad=ec.heading_walk_rad, gate_sigma=ec.gate_sigma,
+    )
+    heading_from_start = gnss is not None and rf is not None and rf.gnss is not None and rf.gnss.heading == "motion"
+    return DeviceBase(
+        driver, gnss, limits, diff, pose, heading_std_rad=math.radians(ec.start_heading_std_deg),
+        heading_from_start=heading_from_start, params=params,
+    )
+
+
 def main(argv: list[str]) -> int:
     args = build_parser().parse_args(argv)
     try:
@@ -375,11 +425,15 @@ def main(argv: list[str]) -> int:
             lp, fp = controller_params(sc, "leader"), controller_params(sc, "follower")
             stale = args.stale_periods if args.stale_periods is not None else 3.0
         cfg = AgentConfig(robot_id=args.id, leader_params=lp, follower_params=fp, stale_after_s=stale * lp.period_s)
-        session = open_session(args)
+        base = make_base(args, rf if args.config else None, pose, lp.limits)
     except (TcrError, ProtocolError, ValueError) as err:
         return error(PROG, str(err))
+    try:
+        session = open_session(args)
+    except (TcrError, ProtocolError, ValueError) as err:
+        base.close()
+        return error(PROG, str(err))
     core = AgentCore(cfg)
-    base = SimBase(pose, lp.limits)
     node = AgentNode(session, args.fleet, core, base, lockstep=args.clock == "lockstep")
     node.parent_sync = not args.no_parent_sync
     for sig in (signal.SIGTERM, signal.SIGINT):

@@ -53,7 +53,7 @@ class LoopbackFleet:
     def start(self, name: str, *args: str) -> subprocess.Popen:
         return self.fleet.start(name, *args)
 
-    def up(self, robots: list[tuple[str, str]], scenario: str) -> None:
+    def up(self, robots: list[tuple[str, str | list[str]]], scenario: str) -> None:
         """Router, supervisor, agents (id, extra args) and a session of our own; all alive."""
         self.start("router", "router", "--listen", self.endpoint)
         wait_port(self.port, 10.0)
@@ -75,9 +75,11 @@ class LoopbackFleet:
         self._sub = self.session.declare_subscriber(keys.all_poses(self.name), on_pose)
         until("every robot alive", lambda: {r for r, _ in robots} <= set(self.status().get("alive", [])), 30.0, 0.2)
 
-    def agent(self, rid: str, scenario: str, extra: str = "") -> subprocess.Popen:
+    def agent(self, rid: str, scenario: str, extra: str | list[str] = "") -> subprocess.Popen:
         args = ["agent", "--id", rid, "--fleet", self.name, "--scenario", scenario, "--clock", self.clock, "--connect", self.endpoint]
-        if extra:
+        if isinstance(extra, list):
+            args.extend(extra)
+        elif extra:
             args.append(extra)
         return self.start(rid, *args)
 
