@@ -7,8 +7,10 @@
   `tcr agent --base create2:<create2 link> --gnss nmea:<gnss link> --config robot.toml`.
 
 Each prints the device paths to use (one `create2: PATH` / `gnss: PATH` line each) and runs until
-SIGTERM/SIGINT or --seconds; `robot --truth-out FILE` writes the true final pose as JSON, so a
-test can judge the placement by where the robot stands, not by what it believes.
+SIGTERM/SIGINT or --seconds. `robot` unplugs and plugs back its GNSS on SIGUSR1 and its Create 2
+on SIGUSR2 (the pty goes away; the link returns on a new one). `robot --truth-out FILE` writes the
+true final pose as JSON, with the wheel-speed changes and the unplug events on this host's
+monotonic clock, so a test can judge a run by where the robot stands, not by what it believes.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import math
 import signal
 import sys
 import threading
+import time
 from pathlib import Path
 
 from agents.console import Parser, error, write_json
@@ -47,6 +50,7 @@ def build_robot_parser() -> argparse.ArgumentParser:
     p.add_argument("--origin", default=o, help=f"LAT,LON,H of the local frame's origin (default {o}); the robot file's [gnss] must say the same")
     p.add_argument("--noise", type=float, default=0.02, help="GNSS 1-sigma position noise per axis, m (default 0.02: RTK fixed)")
     p.add_argument("--rate", type=float, default=10.0, help="GNSS epochs per second (default 10)")
+    p.add_argument("--gnss-quality", type=int, default=4, choices=range(0, 9), metavar="0-8", help="GGA quality the receiver reports (default 4, RTK fixed)")
     p.add_argument("--quantize", action="store_true", help="wheel speeds in the Create 2's ~28.5 mm/s steps")
     p.add_argument("--link-dir", default=None, help="make stable symlinks DIR/<name>-create2 and DIR/<name>-gnss (they survive a simulated unplug)")
     p.add_argument("--name", default="robot", help="name in the links (default robot)")
@@ -75,26 +79,45 @@ def main_robot(argv: list[str]) -> int:
             links = (str(d / f"{args.name}-create2"), str(d / f"{args.name}-gnss"))
         robot = SimRobot((x, y, th))
         base = Create2Emulator(robot, links[0], quantize=args.quantize, seed=args.seed)
-        gnss = GnssEmulator(robot, origin, rate_hz=args.rate, noise_m=args.noise, link=links[1], seed=args.seed)
+        gnss = GnssEmulator(robot, origin, rate_hz=args.rate, noise_m=args.noise, link=links[1], seed=args.seed, quality=args.gnss_quality)
     except TcrError as err:
         return error(f"{PROG} robot", str(err))
     except OSError as err:
         return error(f"{PROG} robot", f"cannot create the ptys: {err.strerror or err}")
     done = threading.Event()
-    old = {s: signal.signal(s, lambda *_: done.set()) for s in (signal.SIGTERM, signal.SIGINT)}
+    toggles: list[str] = []  # unplug / plug back, asked for by SIGUSR1 (GNSS) and SIGUSR2 (Create 2)
+    events: list[tuple[float, str]] = []
+    handlers = {signal.SIGTERM: lambda *_: done.set(), signal.SIGINT: lambda *_: done.set(),
+                signal.SIGUSR1: lambda *_: toggles.append("gnss"), signal.SIGUSR2: lambda *_: toggles.append("create2")}
+    old = {s: signal.signal(s, h) for s, h in handlers.items()}
+    gone = {"gnss": False, "create2": False}
+    end = None if args.seconds is None else time.monotonic() + args.seconds
     try:
         base_path = base.start()
         gnss.start()
         print(f"create2: {links[0] or base_path}", flush=True)
         print(f"gnss: {links[1] or gnss.device}", flush=True)
-        done.wait(args.seconds)
+        while not done.is_set() and (end is None or time.monotonic() < end):
+            while toggles:
+                dev = toggles.pop(0)
+                emu = gnss if dev == "gnss" else base
+                if gone[dev]:
+                    emu.come_back()
+                else:
+                    emu.vanish()
+                gone[dev] = not gone[dev]
+                events.append((time.monotonic(), f"{dev}_{'vanish' if gone[dev] else 'back'}"))
+            done.wait(0.01)
     finally:
         gnss.stop()
         base.stop()
         for s, handler in old.items():
             signal.signal(s, handler)
     px, py, pth = robot.pose()
-    truth = {"x_m": px, "y_m": py, "theta_rad": math.atan2(math.sin(pth), math.cos(pth)), "t_s": robot.t_s, "create2": base.snapshot()}
+    truth = {
+        "x_m": px, "y_m": py, "theta_rad": math.atan2(math.sin(pth), math.cos(pth)), "t_s": robot.t_s,
+        "create2": base.snapshot(), "events": events, "wheels": list(robot.wheel_log),
+    }
     if args.truth_out:
         write_json(args.truth_out, truth)
     print(f"{PROG} robot: true final pose {px:.4f}, {py:.4f}, {pth:.4f}", file=sys.stderr)

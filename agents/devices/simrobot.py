@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import math
 import threading
+import time
+from collections import deque
 
 from fleet.kinematics import step
 
@@ -22,10 +24,15 @@ class SimRobot:
         self._wheels = (0.0, 0.0)  # (left_mps, right_mps) now applied
         self._travel = (0.0, 0.0)  # cumulative (left_m, right_m), signed
         self.t_s = 0.0
+        #: every change of the wheel speeds: (monotonic s, left_mps, right_mps), bounded
+        self.wheel_log: deque[tuple[float, float, float]] = deque(maxlen=200_000)
 
     def set_wheels(self, left_mps: float, right_mps: float) -> None:
         with self._lock:
-            self._wheels = (float(left_mps), float(right_mps))
+            new = (float(left_mps), float(right_mps))
+            if new != self._wheels:
+                self.wheel_log.append((time.monotonic(), *new))
+            self._wheels = new
 
     def wheels(self) -> tuple[float, float]:
         with self._lock:

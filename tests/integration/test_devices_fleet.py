@@ -23,16 +23,20 @@ pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
 ROBOT_FILE = str(Path(__file__).resolve().parents[2] / "deploy" / "robots" / "emulated.toml")
 
 
-def start_emulated_robots(fleet: LoopbackFleet, scenario: str, noise_m: float = 0.02) -> tuple[dict[str, list[str]], Path]:
+def start_emulated_robots(
+    fleet: LoopbackFleet, scenario: str, noise_m: float = 0.02, quality: dict[str, int] | None = None, only: set[str] | None = None
+) -> tuple[dict[str, list[str]], Path]:
     sc = load_scenario(scenario)
     dev = fleet.tmp / "dev"
     poses = {sc.leader.id: sc.leader.pose} | {f.id: f.pose for f in sc.followers}
+    poses = {r: p for r, p in poses.items() if only is None or r in only}
     flags: dict[str, list[str]] = {}
     for k, (rid, pose) in enumerate(poses.items()):
         p = ",".join(repr(float(v)) for v in pose)
         fleet.start(
             f"emu-{rid}", "emulate", "robot", "--name", rid, f"--pose={p}", "--link-dir", str(dev),
             "--noise", str(noise_m), "--seed", str(k + 1), "--truth-out", str(dev / f"{rid}-truth.json"),
+            "--gnss-quality", str((quality or {}).get(rid, 4)),
         )
         flags[rid] = [
             "--config", ROBOT_FILE, f"--pose={p}",
@@ -42,7 +46,7 @@ def start_emulated_robots(fleet: LoopbackFleet, scenario: str, noise_m: float = 
     return flags, dev
 
 
-def test_placement_on_emulated_devices_with_rtk_noise(fleet: LoopbackFleet) -> None:
+def test_placement_on_emulated_devices_with_rtk_noise_and_an_unplugged_receiver(fleet: LoopbackFleet) -> None:
     flags, dev = start_emulated_robots(fleet, "demo-place")
     fleet.up([(rid, f) for rid, f in flags.items()], "demo-place")
     # the robots' own poses come from the gated fixes
@@ -50,6 +54,12 @@ def test_placement_on_emulated_devices_with_rtk_noise(fleet: LoopbackFleet) -> N
         (p := fleet.last_pose(r)) is not None and p.quality == "rtk_fixed" for r in flags), 20.0)
     rep = fleet.ask("place", m.PlaceRequest(scenario_toml=scenario_text("demo-place")))
     assert rep.ok, rep.message
+    # mid-run, the leader's receiver is unplugged for a second: it stops, then carries on
+    until("the leader at cruise speed", lambda: (p := fleet.last_pose("tcr-1")) is not None and p.v_mps > 0.25, 30.0, 0.05)
+    fleet.procs["emu-tcr-1"].send_signal(signal.SIGUSR1)
+    until("the leader stopped for want of a fix", lambda: "gnss_port_lost" in fleet.robot("tcr-1").get("faults", []), 5.0, 0.05)
+    fleet.procs["emu-tcr-1"].send_signal(signal.SIGUSR1)
+    until("the leader moving again", lambda: (p := fleet.last_pose("tcr-1")) is not None and p.v_mps > 0.1 and p.quality == "rtk_fixed", 10.0, 0.05)
     reports = until("the as-placed report", lambda: fleet.status()["reports"], 150.0, 0.5)
     rows = list(csv.DictReader(Path(reports[0]["csv"]).read_text().splitlines()))
     assert all(float(r["deviation_m"]) <= 0.05 and r["fix_quality"] == "rtk_fixed" for r in rows), rows
@@ -62,6 +72,14 @@ def test_placement_on_emulated_devices_with_rtk_noise(fleet: LoopbackFleet) -> N
     for rid in flags:
         assert fleet.procs[f"emu-{rid}"].wait(10) == 0
     truth = {r: json.loads((dev / f"{r}-truth.json").read_text()) for r in flags}
+    # how long the unplugged robot took to stand still (truth: its wheels), and to start again
+    (t_gone, _), (t_back, _) = truth["tcr-1"]["events"]
+    wheels = truth["tcr-1"]["wheels"]
+    still = next(t for t, vl, vr in wheels if t >= t_gone and vl == 0.0 and vr == 0.0)
+    moving = next(t for t, vl, vr in wheels if t >= t_back and (vl != 0.0 or vr != 0.0))
+    print(f"receiver unplugged -> wheels stopped after {1e3 * (still - t_gone):.0f} ms; plugged back -> moving after {1e3 * (moving - t_back):.0f} ms")
+    # a controlled stop from 0.3 m/s within 1.5 m/s^2 takes 0.2 s, plus at most a period to notice
+    assert still - t_gone <= 0.3, still - t_gone
     tgt = targets(load_scenario("demo-place"))
     for rid, t in truth.items():
         dev_m = math.hypot(t["x_m"] - tgt[rid][0], t["y_m"] - tgt[rid][1])
@@ -75,3 +93,21 @@ def test_placement_on_emulated_devices_with_rtk_noise(fleet: LoopbackFleet) -> N
             Slot(f.slot.rho_m, f.slot.psi_rad, f.slot.beta_rad),
         )
         assert abs(e[0]) <= 0.05 and abs(e[1]) * f.slot.rho_m <= 0.05, (f.id, e)
+
+
+def test_no_placement_without_an_rtk_fix(fleet: LoopbackFleet) -> None:
+    """tcr-2's receiver reports RTK float (quality 5); its robot file requires fixed: it refuses
+    its slot, says why, and does not move."""
+    flags, _ = start_emulated_robots(fleet, "demo-place", quality={"tcr-2": 5}, only={"tcr-1", "tcr-2"})
+    fleet.up([(rid, f) for rid, f in flags.items()], "demo-place")
+    until("tcr-2 publishing rtk_float", lambda: (p := fleet.last_pose("tcr-2")) is not None, 20.0)
+    text = scenario_text("demo-place")
+    text = text[: text.index('[[followers]]\nid = "tcr-3"')]
+    assert fleet.ask("place", m.PlaceRequest(scenario_toml=text)).ok
+    r = until("tcr-2 refusing", lambda: (r := fleet.robot("tcr-2")).get("commands_refused") and r, 10.0, 0.1)
+    assert r["commands_refused"] == {"AssignFollower": 1} and r["role"] == "none"
+    assert "refused_no_fix" in r["faults"] and r["quality"] != "rtk_fixed"
+    p0 = fleet.last_pose("tcr-2")
+    until("the leader under way", lambda: (p := fleet.last_pose("tcr-1")) is not None and p.x_m > 0.5, 20.0)
+    p1 = fleet.last_pose("tcr-2")
+    assert p0 is not None and p1 is not None and math.hypot(p1.x_m - p0.x_m, p1.y_m - p0.y_m) < 0.1  # noise, no motion
