@@ -68,6 +68,10 @@ def main(argv: list[str]) -> int:
         from agents import bench_fleet
 
         return (bench_fleet.latency_main if argv[0] == "latency" else bench_fleet.fleet_main)(argv[1:])
+    if argv and argv[0] == "drivers":  # the device side (agents/bench_drivers.py)
+        from agents import bench_drivers
+
+        return bench_drivers.main(argv[1:])
     args = build_parser().parse_args(argv)
     if args.baseline < 0 or args.repeat < 1:
         return error(PROG, "--baseline must be >= 0 and --repeat >= 1")
@@ -139,6 +143,11 @@ def run(sc: Scenario, n_baseline: int, repeat: int, quiet: bool = False) -> dict
         "closed_loop_qp_failures": int(sum((~r.ok).sum() for r in res.robots)),
         "targets": TARGETS,
     }
+    from agents import bench_drivers
+
+    drv = bench_drivers.run(epochs=500, frames=3000)
+    drv["robot_core_share_at_20hz"] = drv["core_share_at_20hz"] + bench_drivers.CONTROL_HZ * parts["follower"]["step_us"]["median"] / 1e6
+    out["drivers"] = drv
     return out
 
 
@@ -240,4 +249,10 @@ def render(out: dict) -> str:
         f"whole simulation, {out['robots']} robots, {sim['simulated_s']:.0f} s: wall {sim['wall_s']:.2f} s,"
         f" {sim['realtime_factor']:.0f}x real time (target >= {t['sim_realtime_factor']:.0f}x)"
     )
+    if out.get("drivers"):
+        from agents import bench_drivers
+
+        d = out["drivers"]
+        lines += ["", "drivers (tcr bench drivers for more items):", bench_drivers.render(d),
+                  f"one robot at 20 Hz, follower MPC step (median) + device side: {100 * d['robot_core_share_at_20hz']:.1f} % of one core here"]
     return "\n".join(lines)

@@ -22,6 +22,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "estop": ("agents.request_cmd", "fleet-wide emergency stop, latching until resume"),
     "resume": ("agents.request_cmd", "release stop and e-stop"),
     "status": ("agents.request_cmd", "the fleet's state as a table (--json)"),
+    "emulate": ("agents.emulate_cmd", "emulate a robot's devices on ptys (create2, gnss, robot)"),
 }
 
 

@@ -96,7 +96,20 @@ def test_bench_runs_small(tmp_path: Path, capsys: pytest.CaptureFixture[str]) ->
     if data["baseline"] is not None:  # cvxpy installed
         assert data["baseline"]["step_us"]["n"] >= 1
         assert data["baseline"]["median_rel_objective_gap"] < 1e-2
+    # the driver section: every item decoded, on the drivers' own code paths
+    d = data["drivers"]
+    assert d["gnss"]["sentences_ok"] == d["gnss"]["sentences"] == 4 * d["gnss"]["epochs"] and d["gnss"]["gate_ok_at_end"]
+    assert d["create2"]["decoded"] == d["create2"]["frames"] and d["create2"]["frames_bad"] == 0
+    assert 0 < d["core_share_at_20hz"] < d["robot_core_share_at_20hz"]
     assert "follower step" in capsys.readouterr().out
+
+
+def test_bench_drivers_json(tmp_path: Path) -> None:
+    out = tmp_path / "d.json"
+    assert cli.main(["bench", "drivers", "--epochs", "20", "--frames", "50", "--json", str(out)]) == 0
+    d = json.loads(out.read_text())
+    assert d["create2"]["decoded"] == 50 and d["gnss"]["sentences_ok"] == 80
+    assert cli.main(["bench", "drivers", "--epochs", "1"]) == 2
 
 
 ROBOT = Path(fleet.__file__).parent.parent / "deploy" / "robots" / "tcr-1.toml"
