@@ -95,9 +95,12 @@ def test_placement_on_emulated_devices_with_rtk_noise_and_an_unplugged_receiver(
         assert abs(e[0]) <= 0.05 and abs(e[1]) * f.slot.rho_m <= 0.05, (f.id, e)
 
 
-def test_no_placement_without_an_rtk_fix(fleet: LoopbackFleet) -> None:
+def test_no_placement_without_an_rtk_fix_and_a_base_unplugged(fleet: LoopbackFleet) -> None:
     """tcr-2's receiver reports RTK float (quality 5); its robot file requires fixed: it refuses
-    its slot, says why, and does not move."""
+    its slot, says why, and does not move. Then the leader's Create 2 cable is pulled and put
+    back: the agent reports the lost port at once; the OI, which has no timeout, keeps its last
+    command meanwhile (nothing on the host can stop it); back, the driver re-initialises with
+    zero wheels and the leader carries on."""
     flags, _ = start_emulated_robots(fleet, "demo-place", quality={"tcr-2": 5}, only={"tcr-1", "tcr-2"})
     fleet.up([(rid, f) for rid, f in flags.items()], "demo-place")
     until("tcr-2 publishing rtk_float", lambda: (p := fleet.last_pose("tcr-2")) is not None, 20.0)
@@ -111,3 +114,20 @@ def test_no_placement_without_an_rtk_fix(fleet: LoopbackFleet) -> None:
     until("the leader under way", lambda: (p := fleet.last_pose("tcr-1")) is not None and p.x_m > 0.5, 20.0)
     p1 = fleet.last_pose("tcr-2")
     assert p0 is not None and p1 is not None and math.hypot(p1.x_m - p0.x_m, p1.y_m - p0.y_m) < 0.1  # noise, no motion
+    emu = fleet.procs["emu-tcr-1"]
+    emu.send_signal(signal.SIGUSR2)
+    until("the leader's base reported lost", lambda: "port_lost" in fleet.robot("tcr-1").get("faults", []), 5.0, 0.05)
+    emu.send_signal(signal.SIGUSR2)
+    until("the leader's base back", lambda: "port_lost" not in fleet.robot("tcr-1").get("faults", ["port_lost"]), 5.0, 0.05)
+    until("the leader moving again", lambda: (p := fleet.last_pose("tcr-1")) is not None and p.v_mps > 0.1, 10.0, 0.05)
+    emu.send_signal(signal.SIGTERM)
+    assert emu.wait(10) == 0
+    truth = json.loads((fleet.tmp / "dev" / "tcr-1-truth.json").read_text())
+    (t_gone, e1), (t_back, e2) = truth["events"]
+    assert (e1, e2) == ("create2_vanish", "create2_back")
+    during = [w for w in truth["wheels"] if t_gone < w[0] < t_back]
+    zero_after = next(t for t, vl, vr in truth["wheels"] if t >= t_back and vl == 0.0 and vr == 0.0)
+    print(f"base unplugged {1e3 * (t_back - t_gone):.0f} ms: {len(during)} wheel changes meanwhile;"
+          f" back -> zero wheels written after {1e3 * (zero_after - t_back):.0f} ms")
+    assert not during  # no command can reach it: it kept the last one
+    assert zero_after - t_back <= 0.5  # the re-init zeroes the wheels (reopened every 0.2 s)
