@@ -50,6 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime",
                    help="lockstep: run --lockstep-scenario tick by tick as fast as the fleet can, and compare with tcr sim")
     p.add_argument("--lockstep-scenario", default="paper-case1-corrected")
+    p.add_argument("--no-record", action="store_true", help="do not record the run (by default tcr record writes <out>/run.mcap)")
     p.add_argument("-q", "--quiet", action="store_true")
     return p
 
@@ -132,6 +133,47 @@ def wait_port(port: int, deadline_s: float) -> None:
     raise TcrError(f"the router did not open 127.0.0.1:{port} within {deadline_s:g} s")
 
 
+RECORDING = "run.mcap"
+
+
+def start_recorder(procs: Fleet, fleet_name: str, endpoint: str, out: Path) -> Path:
+    """`tcr record` as one more process of the fleet, writing <out>/run.mcap."""
+    path = out / RECORDING
+    procs.start("recorder", "record", "--fleet", fleet_name, "--out", str(path), "--force", "--connect", endpoint)
+    return path
+
+
+def wait_recorder(procs: Fleet, deadline_s: float = 15.0) -> None:
+    """Until the recorder says it is subscribed (its ready line in its log)."""
+    log = procs.log_dir / "recorder.log"
+    end = time.monotonic() + deadline_s
+    while time.monotonic() < end:
+        if log.exists() and " ready" in log.read_text(errors="replace"):
+            return
+        if procs.procs["recorder"].poll() is not None:
+            break
+        time.sleep(0.05)
+    raise TcrError(f"the recorder did not get ready within {deadline_s:g} s (see {log})")
+
+
+def stop_recorder(procs: Fleet, path: Path, timeout_s: float = 20.0) -> str:
+    """SIGINT, then wait: the recorder closes the file (summary, indexes). One line for the output."""
+    p = procs.procs.get("recorder")
+    if p is None:
+        return ""
+    if p.poll() is None:
+        p.send_signal(signal.SIGINT)
+        try:
+            p.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+            return f"recording: {path} cut short (the recorder did not stop within {timeout_s:g} s; see {procs.log_dir}/recorder.log)"
+    if p.returncode != 0:
+        return f"recording: failed (exit {p.returncode}; see {procs.log_dir}/recorder.log)"
+    return f"recording: {path} (Foxglove Studio opens it; tcr plot {path} --out DIR draws the figures)"
+
+
 def main(argv: list[str]) -> int:
     args = build_parser().parse_args(argv)
     try:
@@ -159,6 +201,7 @@ def main(argv: list[str]) -> int:
         say(f"{PROG}: fleet {fleet_name} on {endpoint}, output in {out}/")
         procs.start("router", "router", "--listen", endpoint)
         wait_port(port, 10.0)
+        recording = None if args.no_record else start_recorder(procs, fleet_name, endpoint, out)
         procs.start("supervisor", "supervisor", "--fleet", fleet_name, "--connect", endpoint)
         for rid in place.robot_ids:
             procs.start(rid, "agent", "--id", rid, "--fleet", fleet_name, "--scenario", args.place, "--connect", endpoint)
@@ -167,6 +210,8 @@ def main(argv: list[str]) -> int:
         dec = codec.Decoder(m.Pose)
         sub = session.declare_subscriber(keys.all_poses(fleet_name), lambda s: (p := dec.try_decode(s.payload.to_bytes())) and rec.add(p))
         wait_alive(session, fleet_name, set(place.robot_ids), 30.0, procs)
+        if recording is not None:
+            wait_recorder(procs)
         summary: dict = {"fleet": fleet_name, "output": str(out), "phases": {}}
         # --- placement, with a join mid-run
         t_place = time.monotonic() - rec.t0
@@ -226,7 +271,10 @@ def main(argv: list[str]) -> int:
         write_recording(rec, out, place, recover)
         ok = all(r["settle_s"] is not None for ph in summary["phases"].values() for r in ph["robots"].values() if r["role"] == "follower")
         summary["converged"] = ok
+        rec_line = stop_recorder(procs, recording) if recording is not None else ""
         print(render(summary))
+        if rec_line:
+            print(rec_line)
         write_json(out / "summary.json", summary)
         if args.json:
             write_json(args.json, summary)
@@ -247,6 +295,7 @@ def lockstep_main(args: argparse.Namespace, out: Path, fleet_name: str, endpoint
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=sys.stderr, flush=True))
     procs.start("router", "router", "--listen", endpoint)
     wait_port(port, 10.0)
+    recording = None if args.no_record else start_recorder(procs, fleet_name, endpoint, out)
     procs.start("supervisor", "supervisor", "--fleet", fleet_name, "--clock", "lockstep", "--connect", endpoint)
     for rid in sc.robot_ids:
         procs.start(rid, "agent", "--id", rid, "--fleet", fleet_name, "--scenario", args.lockstep_scenario,
@@ -263,6 +312,8 @@ def lockstep_main(args: argparse.Namespace, out: Path, fleet_name: str, endpoint
 
         sub = session.declare_subscriber(keys.all_poses(fleet_name), on_pose)
         wait_alive(session, fleet_name, set(sc.robot_ids), 30.0, procs)
+        if recording is not None:
+            wait_recorder(procs)
         rep = ask(session, fleet_name, "place", m.PlaceRequest(scenario_toml=scenario_text(args.lockstep_scenario)), 15.0)
         if not rep.ok:
             raise TcrError(f"place: {rep.message}")
@@ -299,8 +350,11 @@ def lockstep_main(args: argparse.Namespace, out: Path, fleet_name: str, endpoint
     summary = {"fleet": fleet_name, "scenario": sc.name, "clock": "lockstep", "ticks": n, "simulated_s": sc.duration_s,
                "wall_s": wall, "realtime_factor": sc.duration_s / wall, "max_abs_diff_vs_sim": worst,
                "matches_sim": worst <= 1e-9}
+    rec_line = stop_recorder(procs, recording) if recording is not None else ""
     print(f"{sc.name} in lock-step: {n} ticks ({sc.duration_s:g} s simulated) in {wall:.2f} s wall,"
           f" {sc.duration_s / wall:.1f}x real time; largest difference from tcr sim {worst:.1e} (m or rad)")
+    if rec_line:
+        print(rec_line)
     write_json(out / "summary.json", summary)
     if args.json:
         write_json(args.json, summary)
