@@ -51,8 +51,45 @@ def build_parser() -> argparse.ArgumentParser:
                    help="lockstep: run --lockstep-scenario tick by tick as fast as the fleet can, and compare with tcr sim")
     p.add_argument("--lockstep-scenario", default="paper-case1-corrected")
     p.add_argument("--no-record", action="store_true", help="do not record the run (by default tcr record writes <out>/run.mcap)")
+    p.add_argument("--devices", choices=("sim", "emulated"), default="sim",
+                   help="emulated: every agent runs its real drivers (Create 2 OI, NMEA GNSS) against `tcr emulate robot` on ptys")
+    p.add_argument("--gnss-noise", type=float, default=0.02, help="with --devices emulated: RTK noise, m per axis (default 0.02)")
     p.add_argument("-q", "--quiet", action="store_true")
     return p
+
+
+#: the robot file of an agent on emulated devices (its [gnss] origin is the emulator's default)
+EMULATED_ROBOT = Path(__file__).resolve().parents[1] / "deploy" / "robots" / "emulated.toml"
+
+
+class Robots:
+    """Starts one robot: an agent on a simulated base, or (emulated devices) `tcr emulate robot`
+    and then an agent on its ptys."""
+
+    def __init__(self, procs: Fleet, fleet_name: str, endpoint: str, scenario: str, devices: str, out: Path, noise_m: float) -> None:
+        self.procs, self.fleet_name, self.endpoint, self.scenario = procs, fleet_name, endpoint, scenario
+        self.devices, self.dev, self.noise_m = devices, out / "dev", noise_m
+        if devices == "emulated" and not EMULATED_ROBOT.exists():
+            raise TcrError(f"--devices emulated: needs {EMULATED_ROBOT} (a source checkout)")
+
+    def start(self, rid: str, pose: tuple[float, float, float] | None) -> None:
+        base = ["agent", "--id", rid, "--fleet", self.fleet_name, "--scenario", self.scenario, "--connect", self.endpoint]
+        p = None if pose is None else ",".join(repr(float(v)) for v in pose)
+        if self.devices == "sim":
+            self.procs.start(rid, *base, *([f"--pose={p}"] if p else []))
+            return
+        assert p is not None
+        links = (self.dev / f"{rid}-create2", self.dev / f"{rid}-gnss")
+        self.procs.start(f"emu-{rid}", "emulate", "robot", "--name", rid, f"--pose={p}", "--link-dir", str(self.dev),
+                         "--noise", repr(self.noise_m), "--seed", str(len(self.procs.procs)),
+                         "--truth-out", str(self.dev / f"{rid}-truth.json"))
+        end = time.monotonic() + 15.0
+        while not all(link.exists() for link in links):
+            if time.monotonic() > end or self.procs.procs[f"emu-{rid}"].poll() is not None:
+                raise TcrError(f"the emulated devices of {rid} did not appear (see {self.procs.log_dir}/emu-{rid}.log)")
+            time.sleep(0.02)
+        self.procs.start(rid, *base, "--config", str(EMULATED_ROBOT), f"--pose={p}",
+                         "--base", f"create2:{links[0]}", "--gnss", f"nmea:{links[1]}")
 
 
 @dataclass
@@ -174,6 +211,20 @@ def stop_recorder(procs: Fleet, path: Path, timeout_s: float = 20.0) -> str:
     return f"recording: {path} (Foxglove Studio opens it; tcr plot {path} --out DIR draws the figures)"
 
 
+def as_placed_summary(snap: dict) -> dict:
+    """The supervisor's record of the placement: worst deviation, each cone's, the report files."""
+    ap = snap.get("as_placed") or {}
+    cones = ap.get("cones", [])
+    devs = [c["deviation_m"] for c in cones if c.get("deviation_m") is not None]
+    reports = snap.get("reports") or []
+    return {
+        "complete_s": ap.get("completed_s"),
+        "max_deviation_m": max(devs) if devs else None,
+        "cones": cones,
+        "report": reports[-1]["md"] if reports else None,
+    }
+
+
 def main(argv: list[str]) -> int:
     args = build_parser().parse_args(argv)
     try:
@@ -202,9 +253,11 @@ def main(argv: list[str]) -> int:
         procs.start("router", "router", "--listen", endpoint)
         wait_port(port, 10.0)
         recording = None if args.no_record else start_recorder(procs, fleet_name, endpoint, out)
-        procs.start("supervisor", "supervisor", "--fleet", fleet_name, "--connect", endpoint)
+        procs.start("supervisor", "supervisor", "--fleet", fleet_name, "--connect", endpoint, "--report-dir", str(out / "as-placed"))
+        robots = Robots(procs, fleet_name, endpoint, args.place, args.devices, out, args.gnss_noise)
+        starts = {place.leader.id: place.leader.pose} | {f.id: f.pose for f in place.followers}
         for rid in place.robot_ids:
-            procs.start(rid, "agent", "--id", rid, "--fleet", fleet_name, "--scenario", args.place, "--connect", endpoint)
+            robots.start(rid, tuple(starts[rid]) if args.devices == "emulated" else None)
         session = loopback_session(endpoint)  # after the first processes; later ones are fresh exec'd children
         rec = Recording(time.monotonic())
         dec = codec.Decoder(m.Pose)
@@ -226,8 +279,7 @@ def main(argv: list[str]) -> int:
         while time.monotonic() < t_end:
             now = time.monotonic() - rec.t0
             if joined_at is None and now - t_place >= args.join_after_s:
-                procs.start(args.joiner, "agent", "--id", args.joiner, "--fleet", fleet_name, "--scenario", args.place,
-                            f"--pose={jx},{jy},{jth}", "--connect", endpoint)
+                robots.start(args.joiner, (jx, jy, jth))
                 joined_at = now
                 say(f"{PROG}: {args.joiner} starts at ({jx:g}, {jy:g}) and joins")
             snap = ask(session, fleet_name, "status", m.StatusRequest(), 5.0).data
@@ -244,6 +296,12 @@ def main(argv: list[str]) -> int:
         t_place_end = time.monotonic() - rec.t0
         summary["phases"]["place"] = phase_summary(rec, place.leader.id, members, t_place, t_place_end)
         summary["phases"]["place"]["commands_sent"] = snap.get("commands_sent", {})
+        # the supervisor's as-placed report (every cone within 5 cm for 3 s) before recovering
+        t_end = time.monotonic() + 20.0
+        while not snap.get("reports") and time.monotonic() < t_end:
+            time.sleep(0.5)
+            snap = ask(session, fleet_name, "status", m.StatusRequest(), 5.0).data
+        summary["as_placed"] = as_placed_summary(snap)
         # --- recovery
         t_rec = time.monotonic() - rec.t0
         rep = ask(session, fleet_name, "recover", m.RecoverRequest(scenario_toml=scenario_text(args.recover)), 15.0)
@@ -480,6 +538,12 @@ def render(s: dict) -> str:
     lat = s["pose_latency_us"]
     if lat["median_of_p50"] is not None:
         lines.append(f"parent pose latency: median {lat['median_of_p50']:.0f} us, worst p99 {lat['max_p99']:.0f} us")
+    ap = s.get("as_placed") or {}
+    if ap.get("max_deviation_m") is not None:
+        lines.append(
+            f"as placed: {len(ap['cones'])} cones, worst deviation {ap['max_deviation_m']:.3f} m"
+            + (f", complete {ap['complete_s']:.1f} s into the placement; report {ap['report']}" if ap.get("report") else ", report NOT written (not every cone within tolerance)")
+        )
     lines.append(("converged" if s["converged"] else "NOT converged") + f"; recording and figures in {s['output']}/")
     return "\n".join(lines)
 
