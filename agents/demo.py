@@ -54,6 +54,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--devices", choices=("sim", "emulated"), default="sim",
                    help="emulated: every agent runs its real drivers (Create 2 OI, NMEA GNSS) against `tcr emulate robot` on ptys")
     p.add_argument("--gnss-noise", type=float, default=0.02, help="with --devices emulated: RTK noise, m per axis (default 0.02)")
+    p.add_argument("--quantize", action="store_true", help="with --devices emulated: wheel speeds in the Create 2's ~28.5 mm/s steps")
     p.add_argument("-q", "--quiet", action="store_true")
     return p
 
@@ -66,9 +67,11 @@ class Robots:
     """Starts one robot: an agent on a simulated base, or (emulated devices) `tcr emulate robot`
     and then an agent on its ptys."""
 
-    def __init__(self, procs: Fleet, fleet_name: str, endpoint: str, scenario: str, devices: str, out: Path, noise_m: float) -> None:
+    def __init__(
+        self, procs: Fleet, fleet_name: str, endpoint: str, scenario: str, devices: str, out: Path, noise_m: float, quantize: bool = False
+    ) -> None:
         self.procs, self.fleet_name, self.endpoint, self.scenario = procs, fleet_name, endpoint, scenario
-        self.devices, self.dev, self.noise_m = devices, out / "dev", noise_m
+        self.devices, self.dev, self.noise_m, self.quantize = devices, out / "dev", noise_m, quantize
         if devices == "emulated" and not EMULATED_ROBOT.exists():
             raise TcrError(f"--devices emulated: needs {EMULATED_ROBOT} (a source checkout)")
 
@@ -82,7 +85,7 @@ class Robots:
         links = (self.dev / f"{rid}-create2", self.dev / f"{rid}-gnss")
         self.procs.start(f"emu-{rid}", "emulate", "robot", "--name", rid, f"--pose={p}", "--link-dir", str(self.dev),
                          "--noise", repr(self.noise_m), "--seed", str(len(self.procs.procs)),
-                         "--truth-out", str(self.dev / f"{rid}-truth.json"))
+                         "--truth-out", str(self.dev / f"{rid}-truth.json"), *(["--quantize"] if self.quantize else []))
         end = time.monotonic() + 15.0
         while not all(link.exists() for link in links):
             if time.monotonic() > end or self.procs.procs[f"emu-{rid}"].poll() is not None:
@@ -254,7 +257,7 @@ def main(argv: list[str]) -> int:
         wait_port(port, 10.0)
         recording = None if args.no_record else start_recorder(procs, fleet_name, endpoint, out)
         procs.start("supervisor", "supervisor", "--fleet", fleet_name, "--connect", endpoint, "--report-dir", str(out / "as-placed"))
-        robots = Robots(procs, fleet_name, endpoint, args.place, args.devices, out, args.gnss_noise)
+        robots = Robots(procs, fleet_name, endpoint, args.place, args.devices, out, args.gnss_noise, args.quantize)
         starts = {place.leader.id: place.leader.pose} | {f.id: f.pose for f in place.followers}
         for rid in place.robot_ids:
             robots.start(rid, tuple(starts[rid]) if args.devices == "emulated" else None)
