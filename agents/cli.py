@@ -23,6 +23,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "resume": ("agents.request_cmd", "release stop and e-stop"),
     "status": ("agents.request_cmd", "the fleet's state as a table (--json)"),
     "emulate": ("agents.emulate_cmd", "emulate a robot's devices on ptys (create2, gnss, robot)"),
+    "plan": ("agents.plan_cmd", "lay out a work zone's cones from a standard (and draw it)"),
     "record": ("agents.record_cmd", "record a fleet's messages to an MCAP file"),
     "plot": ("agents.plot_cmd", "draw the paper-style figures from a recording"),
 }
