@@ -13,9 +13,8 @@ from typing import Annotated, Literal
 
 import msgspec
 
-from fleet.errors import ConfigError
 from fleet.gnss_gate import GnssConfig
-from fleet.scenario import Limits, MpcConfig, Pose, RobotId, _Config, decode_toml
+from fleet.scenario import Limits, MpcConfig, Pose, RobotId, _Config, decode_toml, read_config
 
 
 class BaseConfig(_Config, kw_only=True):
@@ -50,8 +49,4 @@ class RobotFile(_Config, kw_only=True):
 
 def load_robot(path: str | os.PathLike[str]) -> RobotFile:
     p = Path(path)
-    try:
-        data = p.read_bytes()
-    except OSError as err:
-        raise ConfigError(f"{p}: cannot read: {err.strerror or err}") from err
-    return decode_toml(data, RobotFile, str(p), "robot")
+    return decode_toml(read_config(str(p), p), RobotFile, str(p), "robot")

@@ -505,12 +505,16 @@ def _shipped() -> dict[str, Traversable]:
     }
 
 
-def _read(source: str, entry: Path | Traversable) -> Scenario:
+def read_config(source: str, entry: Path | Traversable) -> bytes:
+    """A config file's bytes, or ConfigError (one line naming the file) when it cannot be read."""
     try:
-        data = entry.read_bytes()
+        return entry.read_bytes()
     except OSError as err:
         raise ConfigError(f"{source}: cannot read: {err.strerror or err}") from err
-    return parse_scenario(data, source)
+
+
+def _read(source: str, entry: Path | Traversable) -> Scenario:
+    return parse_scenario(read_config(source, entry), source)
 
 
 def load_scenario(name_or_path: str | os.PathLike[str]) -> Scenario:

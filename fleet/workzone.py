@@ -93,6 +93,7 @@ from fleet.scenario import (
     _FieldError,
     decode_toml,
     parse_scenario,
+    read_config,
 )
 from fleet.standards import M_PER_FT, Ruled
 
@@ -442,12 +443,7 @@ def parse_zone(data: str | bytes, source: str = "<zone>") -> Zone:
 
 def load_zone(path: str | os.PathLike[str]) -> Zone:
     """Read and validate a zone file; ConfigError (one line) if it cannot be read or is invalid."""
-    p = FsPath(path)
-    try:
-        data = p.read_bytes()
-    except OSError as err:
-        raise ConfigError(f"{os.fspath(path)}: cannot read: {err.strerror or err}") from err
-    return parse_zone(data, os.fspath(path))
+    return parse_zone(read_config(os.fspath(path), FsPath(path)), os.fspath(path))
 
 
 # --- the layout ---------------------------------------------------------------------------------

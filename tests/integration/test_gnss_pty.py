@@ -20,6 +20,7 @@ from agents.devices.gnss_emu import GnssEmulator
 from agents.devices.simrobot import SimRobot
 from fleet.errors import ConfigError
 from fleet.gnss_gate import GnssConfig
+from tests.integration.conftest import until as _until
 
 pytestmark = pytest.mark.integration
 
@@ -29,14 +30,7 @@ NOISE_M = 0.02
 
 
 def until(what: str, cond: Callable[[], Any], timeout_s: float, every_s: float = 0.005) -> Any:
-    end = time.monotonic() + timeout_s
-    last = None
-    while time.monotonic() < end:
-        last = cond()
-        if last:
-            return last
-        time.sleep(every_s)
-    raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what} (last: {last!r})")
+    return _until(what, cond, timeout_s, every_s)  # polled finely: these tests time the gate
 
 
 class Pair:
