@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import math
 import os
 import signal
 import socket
@@ -22,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from agents.console import Parser, error, table, write_json
+from agents.console import Parser, error, table, write_json, write_text_atomic
 from agents.request_cmd import ask
 from agents.zenoh_cfg import free_tcp_port, loopback_session
 from fleet.errors import TcrError
@@ -40,10 +41,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = Parser(prog=PROG, description="Run a loopback fleet: place, join, recover.")
     p.add_argument("--place", default="demo-place", help="placement scenario (file or shipped name)")
     p.add_argument("--recover", default="demo-recover", help="recovery scenario")
-    p.add_argument("--joiner", default="tcr-4", help="id of the robot that joins mid-placement")
-    p.add_argument("--joiner-pose", default="-3,0,0", help="its start pose x,y,theta")
+    p.add_argument("--zone", metavar="ZONE.toml", default=None,
+                   help="place and recover the cones of a work-zone file instead (deploy/zones/demo-55mph-scaled.toml)")
+    p.add_argument("--joiner", default=None, help="id of the robot that joins mid-placement (default tcr-4; with --zone the next free id)")
+    p.add_argument("--joiner-pose", default=None, help="its start pose x,y,theta (default -3,0,0; with --zone 2 m behind the column)")
     p.add_argument("--join-after-s", type=float, default=3.0, help="start the joiner this long into the placement")
-    p.add_argument("--phase-timeout-s", type=float, default=90.0)
+    p.add_argument("--phase-timeout-s", type=float, default=None, help="give up on a phase after this long (default 90 s, or twice the scenario's duration)")
     p.add_argument("--hold-s", type=float, default=3.0, help="a phase ends when every follower stayed settled this long")
     p.add_argument("--out", default=None, help="folder for the recording and figures (default runs/demo-<time>)")
     p.add_argument("--json", metavar="OUT", help="write the summary as JSON")
@@ -214,6 +217,21 @@ def stop_recorder(procs: Fleet, path: Path, timeout_s: float = 20.0) -> str:
     return f"recording: {path} (Foxglove Studio opens it; tcr plot {path} --out DIR draws the figures)"
 
 
+def plan_zone_scenarios(zone_path: Path) -> tuple[str, str, str, str]:
+    """A work-zone file -> (placement TOML, recovery TOML, the joiner's id, its start pose): the
+    joiner takes the next free id and waits 2 m behind the staging column."""
+    from fleet.workzone import layout_scenarios, load_zone, plan_zone, scenario_toml
+
+    place, recover = layout_scenarios(plan_zone(load_zone(zone_path)))
+    ids = place.robot_ids
+    prefix = ids[0].rstrip("0123456789")
+    nums = [int(r[len(prefix):]) for r in ids if r.startswith(prefix) and r[len(prefix):].isdigit()]
+    joiner = f"{prefix}{max(nums, default=len(ids)) + 1}"
+    last = min((f.pose for f in place.followers), key=lambda p: p[0] * math.cos(p[2]) + p[1] * math.sin(p[2]))
+    jx, jy, jth = last[0] - 2.0 * math.cos(last[2]), last[1] - 2.0 * math.sin(last[2]), last[2]
+    return scenario_toml(place), scenario_toml(recover), joiner, f"{jx!r},{jy!r},{jth!r}"
+
+
 def as_placed_summary(snap: dict) -> dict:
     """The supervisor's record of the placement: worst deviation, each cone's, the report files."""
     ap = snap.get("as_placed") or {}
@@ -231,13 +249,32 @@ def as_placed_summary(snap: dict) -> dict:
 def main(argv: list[str]) -> int:
     args = build_parser().parse_args(argv)
     try:
-        place, recover = load_scenario(args.place), load_scenario(args.recover)
-        keys.validate_id("robot id", args.joiner)
-        jx, jy, jth = (float(a) for a in args.joiner_pose.split(","))
+        zone_files = plan_zone_scenarios(Path(args.zone)) if args.zone else None
     except (TcrError, ProtocolError, ValueError) as err:
         return error(PROG, str(err))
     out = Path(args.out or f"runs/demo-{time.strftime('%Y%m%d-%H%M%S')}")
     (out / "logs").mkdir(parents=True, exist_ok=True)
+    try:
+        if zone_files is not None:  # the zone's placement and recovery, as scenario files the agents read too
+            (place_text, recover_text, joiner, joiner_pose) = zone_files
+            args.place = str(write_text_atomic(out / "zone-place.toml", place_text))
+            args.recover = str(write_text_atomic(out / "zone-recover.toml", recover_text))
+            args.joiner = args.joiner or joiner
+            args.joiner_pose = args.joiner_pose or joiner_pose
+        args.joiner = args.joiner or "tcr-4"
+        args.joiner_pose = args.joiner_pose or "-3,0,0"
+        place, recover = load_scenario(args.place), load_scenario(args.recover)
+        keys.validate_id("robot id", args.joiner)
+        if args.joiner in place.robot_ids:
+            raise TcrError(f"--joiner: {args.joiner} is already in the placement")
+        try:
+            jx, jy, jth = (float(a) for a in args.joiner_pose.split(","))
+        except ValueError as err:
+            raise TcrError(f"--joiner-pose: expected x,y,theta (three numbers), got {args.joiner_pose!r}") from err
+        if args.phase_timeout_s is None:
+            args.phase_timeout_s = max(90.0, 2.0 * place.duration_s)
+    except (TcrError, ProtocolError, ValueError) as err:
+        return error(PROG, str(err))
     fleet_name = f"demo-{os.getpid()}"
     port = free_tcp_port()
     endpoint = f"tcp/127.0.0.1:{port}"
@@ -290,7 +327,10 @@ def main(argv: list[str]) -> int:
                 fj = snap["formation"]["followers"][args.joiner]
                 members[args.joiner] = (fj["parent"], m.Slot(rho_m=fj["rho_m"], psi_rad=fj["psi_rad"], beta_rad=fj["beta_rad"]))
             progress(say, snap)
-            if hold.update(joined_at is not None and args.joiner in members and converged(snap, members)):
+            # done when the formation has settled with the joiner in it AND the supervisor has
+            # every robot standing on its cone (its as-placed record is complete)
+            placed = (snap.get("as_placed") or {}).get("completed_s") is not None
+            if hold.update(joined_at is not None and args.joiner in members and converged(snap, members)) and placed:
                 break
             procs_dead = procs.dead()
             if procs_dead:
@@ -299,8 +339,8 @@ def main(argv: list[str]) -> int:
         t_place_end = time.monotonic() - rec.t0
         summary["phases"]["place"] = phase_summary(rec, place.leader.id, members, t_place, t_place_end)
         summary["phases"]["place"]["commands_sent"] = snap.get("commands_sent", {})
-        # the supervisor's as-placed report (every cone within 5 cm for 3 s) before recovering
-        t_end = time.monotonic() + 20.0
+        # the supervisor's as-placed report (written once every cone is within 5 cm for 3 s)
+        t_end = time.monotonic() + 10.0
         while not snap.get("reports") and time.monotonic() < t_end:
             time.sleep(0.5)
             snap = ask(session, fleet_name, "status", m.StatusRequest(), 5.0).data
@@ -331,6 +371,7 @@ def main(argv: list[str]) -> int:
         sub.undeclare()
         write_recording(rec, out, place, recover)
         ok = all(r["settle_s"] is not None for ph in summary["phases"].values() for r in ph["robots"].values() if r["role"] == "follower")
+        ok = ok and summary["as_placed"]["complete_s"] is not None  # and every cone stood on its target
         summary["converged"] = ok
         rec_line = stop_recorder(procs, recording) if recording is not None else ""
         print(render(summary))

@@ -25,7 +25,7 @@ def build_parser(verb: str) -> argparse.ArgumentParser:
     p = Parser(prog=f"tcr {verb}", description=f"Ask the supervisor to {verb}.")
     p.add_argument("--fleet", required=True)
     if verb in ("place", "recover"):
-        p.add_argument("scenario", help="a scenario file or the name of a shipped one")
+        p.add_argument("scenario", help="a scenario file, the name of a shipped one, or a work-zone file (deploy/zones/)")
     if verb == "estop":
         p.add_argument("--reason", default="operator e-stop")
     if verb == "status":
@@ -64,10 +64,30 @@ def ask(session: zenoh.Session, fleet: str, verb: str, req: m.Request, timeout_s
     raise TcrError(f"no supervisor answered on {key} within {timeout_s:g} s")
 
 
+def zone_scenario_text(path: Path, verb: str) -> str | None:
+    """A work-zone file (it has a [road] table): its planned placement or recovery scenario as
+    TOML; None for any other file. Planning errors fail here, before anything is sent."""
+    import tomllib
+
+    try:
+        data = tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError):
+        return None  # not ours to judge: the scenario loader says what is wrong with it
+    if "road" not in data:
+        return None
+    from fleet.workzone import layout_scenarios, load_zone, plan_zone, scenario_toml
+
+    place, recover = layout_scenarios(plan_zone(load_zone(path)))
+    return scenario_toml(place if verb == "place" else recover)
+
+
 def request_for(verb: str, args: argparse.Namespace) -> m.Request:
     if verb in ("place", "recover"):
-        sc = load_scenario(args.scenario)  # fails here, with the field, before anything is sent
         path = Path(args.scenario)
+        zone_text = zone_scenario_text(path, verb) if path.is_file() else None
+        if zone_text is not None:
+            return m.PlaceRequest(scenario_toml=zone_text) if verb == "place" else m.RecoverRequest(scenario_toml=zone_text)
+        sc = load_scenario(args.scenario)  # fails here, with the field, before anything is sent
         if path.is_file():
             text = path.read_text()
         else:

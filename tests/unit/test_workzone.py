@@ -648,3 +648,34 @@ def test_plan_command_png_without_matplotlib_is_one_line(
     assert plan_cmd.main([str(zone), "--png", str(tmp_path / "z.png")]) == 2
     assert capsys.readouterr().err.strip() == "tcr plan: error: " + plan_cmd._NO_MATPLOTLIB
     assert not (tmp_path / "z.png").exists()
+
+
+# --- the runtime takes a work-zone file where it takes a scenario ------------------------------
+
+
+def test_tcr_place_and_recover_accept_a_zone_file() -> None:
+    import argparse
+
+    from agents.request_cmd import request_for
+    from fleet.scenario import parse_scenario
+    from protocols import messages as msg
+
+    zone = ZONES / "demo-55mph-scaled.toml"
+    place = request_for("place", argparse.Namespace(scenario=str(zone)))
+    recover = request_for("recover", argparse.Namespace(scenario=str(zone)))
+    assert isinstance(place, msg.PlaceRequest) and isinstance(recover, msg.RecoverRequest)
+    sp, sr = parse_scenario(place.scenario_toml), parse_scenario(recover.scenario_toml)
+    assert sp.name == "demo-55mph-scaled-place" and sr.name == "demo-55mph-scaled-recover"
+    layout = plan_zone(load_zone(zone))
+    assert len(sp.robot_ids) == layout.robots_needed
+
+
+def test_the_demo_joiner_of_a_zone_takes_the_next_id_behind_the_column() -> None:
+    from agents.demo import plan_zone_scenarios
+    from fleet.scenario import parse_scenario
+
+    place_text, _, joiner, pose = plan_zone_scenarios(ZONES / "demo-55mph-scaled.toml")
+    sc = parse_scenario(place_text)
+    assert joiner == f"tcr-{len(sc.robot_ids) + 1}" and joiner not in sc.robot_ids
+    jx = float(pose.split(",")[0])
+    assert jx < min(f.pose[0] for f in sc.followers)  # behind the last robot of the column
