@@ -29,6 +29,7 @@ from agents.zenoh_cfg import add_zenoh_flags, open_session
 from fleet.errors import TcrError
 from fleet.scenario import load_scenario
 from fleet.kinematics import InputLimits
+from fleet.safety import SafetyConfig
 from fleet.robot import RobotFile, load_robot
 from fleet.sim import controller_params, params_from
 from protocols import codec, keys
@@ -100,6 +101,8 @@ class AgentNode:
         self._jitter_us: deque[float] = deque(maxlen=2000)
         self._p2c_us: deque[float] = deque(maxlen=2000)
         self.parent_sync = True
+        self.client = False  # a Zenoh client: its only way to the fleet is a router
+        self._no_router = False
         self._last_status = float("-inf")
         self._parent_evt = threading.Event()
         self._pub_pose = session.declare_publisher(
@@ -119,6 +122,12 @@ class AgentNode:
         self._last_pose: bytes | None = None
         self._pose_queryable = session.declare_queryable(keys.pose_key(fleet, rid), self._on_pose_query)
         self._token = session.liveliness().declare_token(keys.alive_key(fleet, rid))
+        # the separation guard: every other robot's newest position, by arrival on this host
+        sc = core.safety.cfg
+        self._others: dict[str, tuple[float, float, float]] = {}
+        self._others_dec = codec.Decoder(m.Pose)
+        if sc.separation_stop_m or sc.separation_slow_m:
+            self._subs.append(session.declare_subscriber(keys.all_poses(fleet), self._on_other))
 
     # ------------------------------------------------------------------ callbacks: decode, store
     def _on_cmd(self, sample: zenoh.Sample) -> None:
@@ -145,6 +154,21 @@ class AgentNode:
         if self.lockstep:
             with self._tick_cv:
                 self._tick_cv.notify_all()
+
+    def _on_other(self, sample: zenoh.Sample) -> None:
+        p = self._others_dec.try_decode(sample.payload.to_bytes())
+        if p is None or p.robot_id == self.rid:
+            return
+        if p.quality == "none":  # a robot that does not know where it is: its x, y mean nothing
+            self._others.pop(p.robot_id, None)
+            return
+        self._others[p.robot_id] = (p.x_m, p.y_m, time.monotonic())
+
+    def nearest_m(self, pose: tuple[float, float, float], now_s: float) -> float | None:
+        """Centre distance to the nearest other robot whose pose is fresh (receiver's clock)."""
+        fresh = self.core.safety.cfg.others_stale_s
+        ds = [math.hypot(x - pose[0], y - pose[1]) for x, y, t in list(self._others.values()) if now_s - t <= fresh]
+        return min(ds) if ds else None
 
     def _on_tick(self, sample: zenoh.Sample) -> None:
         t = self._tick_dec.try_decode(sample.payload.to_bytes())
@@ -178,7 +202,7 @@ class AgentNode:
             plan_id=c.plan_id,
             error=rep.error,
             pose_age_s=rep.parent_age_s,
-            faults=sorted(c.faults | self.base.faults())[:64],
+            faults=sorted(c.all_faults() | self.base.faults() | ({"no_router"} if self._no_router else set()))[:64],
             rejected_messages=self.rejected_total(),
             overruns=self.overruns,
             commands_received=dict(c.commands_received),
@@ -200,7 +224,7 @@ class AgentNode:
         )
 
     def rejected_total(self) -> int:
-        return sum(d.rejected for d in (self._pose_dec, self._cmd_dec, self._estop_dec, self._tick_dec))
+        return sum(d.rejected for d in (self._pose_dec, self._cmd_dec, self._estop_dec, self._tick_dec, self._others_dec))
 
     def _follow_parent(self) -> None:
         """(Re)declare the parent pose subscriber when the parent changed (loop thread only)."""
@@ -219,6 +243,9 @@ class AgentNode:
         self.base.sense(now_s)
         pose, applied = self.base.pose(), self.base.applied()
         pose_ok, base_faults = self.base.pose_ok(now_s), self.base.faults()
+        if self.client:  # without its router a client hears no parent, no stop, no e-stop: stop
+            self._no_router = not self.s.info.routers_zid()
+            pose_ok = pose_ok and not self._no_router
         self.core.pose_ok = pose_ok  # before the commands are applied: a placement needs a good fix
         self.seq += 1
         self._last_pose = codec.encode(
@@ -235,7 +262,8 @@ class AgentNode:
             self._wait_parent_tick(tick)
         t0 = time.monotonic_ns()
         latched = self.core.base_fault
-        rep = self.core.step(now_s, pose, applied, pose_ok, base_faults)
+        nearest = None if self.lockstep else self.nearest_m(pose, time.monotonic())
+        rep = self.core.step(now_s, pose, applied, pose_ok, base_faults, nearest)
         if latched is not None and self.core.base_fault is None:
             self.base.rearm()  # an operator's Resume cleared a latched base fault
         t1 = time.monotonic_ns()
@@ -424,7 +452,16 @@ def main(argv: list[str]) -> int:
                 pose = tuple(known[args.id])
             lp, fp = controller_params(sc, "leader"), controller_params(sc, "follower")
             stale = args.stale_periods if args.stale_periods is not None else 3.0
-        cfg = AgentConfig(robot_id=args.id, leader_params=lp, follower_params=fp, stale_after_s=stale * lp.period_s)
+        safety = None
+        if args.config:
+            sf = rf.safety
+            safety = SafetyConfig(
+                period_s=lp.period_s, stale_parent_s=stale * lp.period_s, qp_hold_periods=sf.qp_hold_periods,
+                separation_stop_m=sf.separation_stop_m, separation_slow_m=sf.separation_slow_m,
+                slow_factor=sf.slow_factor, others_stale_s=sf.others_stale_s,
+                stop_decel_mps2=sf.stop_decel_mps2 or None, stop_alpha_radps2=sf.stop_alpha_radps2 or None,
+            )
+        cfg = AgentConfig(robot_id=args.id, leader_params=lp, follower_params=fp, stale_after_s=stale * lp.period_s, safety=safety)
         base = make_base(args, rf if args.config else None, pose, lp.limits)
     except (TcrError, ProtocolError, ValueError) as err:
         return error(PROG, str(err))
@@ -436,6 +473,7 @@ def main(argv: list[str]) -> int:
     core = AgentCore(cfg)
     node = AgentNode(session, args.fleet, core, base, lockstep=args.clock == "lockstep")
     node.parent_sync = not args.no_parent_sync
+    node.client = args.mode == "client"
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: node.stop())
     print(f"{PROG}: {args.id} in fleet {args.fleet} ({args.clock}) ready", file=sys.stderr, flush=True)

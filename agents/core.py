@@ -16,19 +16,18 @@ import threading
 from collections import Counter, deque
 from dataclasses import dataclass, field
 
-import numpy as np
-
 from fleet.controllers import Command as CtlCommand
 from fleet.controllers import ControllerParams, FollowerController, LeaderController
 from fleet.formation import Slot, formation_error, formation_state
 from fleet.kinematics import InputLimits, wrap_angle
 from fleet.planning import reference_from_plan
 from fleet.reference import ReferenceTrajectory
+from fleet.safety import SafetyConfig, SafetyInputs, SafetyLayer
 from protocols import messages as m
 
 #: base faults that latch a stop until a Resume: the Create 2 fell back to Passive (a wheel drop,
 #: a cliff, the charger), so its motors are off and it ignores drive commands
-LATCHING = frozenset({"passive", "wheel_drop"})
+LATCHING = frozenset({"passive", "wheel_drop", "power_cycle"})
 
 
 @dataclass(frozen=True)
@@ -37,6 +36,7 @@ class AgentConfig:
     leader_params: ControllerParams
     follower_params: ControllerParams
     stale_after_s: float = 0.15  # 3 periods at 20 Hz: older parent poses stop the follower
+    safety: SafetyConfig | None = None  # None: defaults (separation guard off)
 
     @property
     def period_s(self) -> float:
@@ -87,7 +87,8 @@ class AgentCore:
         self.pose_ok = True  # the base's pose is good enough to move on (fix gate, healthy base)
         self.base_fault: str | None = None  # a base fault latched until a Resume (e.g. Passive)
         self.last = StepReport("idle", 0.0, 0.0)
-        self._out = (0.0, 0.0)
+        self.safety = SafetyLayer(cfg.safety or SafetyConfig(cfg.period_s, cfg.stale_after_s), cfg.limits)
+        self.transient: frozenset[str] = frozenset()
 
     # ------------------------------------------------------------------ inputs (any thread)
     def on_parent_pose(self, pose: m.Pose, arrival_s: float) -> None:
@@ -123,50 +124,60 @@ class AgentCore:
         applied: tuple[float, float],
         pose_ok: bool = True,
         base_faults: frozenset[str] | set[str] = frozenset(),
+        nearest_m: float | None = None,
     ) -> StepReport:
         """One control period at time now_s (the receiver's monotonic clock, or the tick time).
 
-        pose_ok: the own pose is good enough to move on (for a robot on GNSS: the fix gate
-        passes); without it a robot with a role stops in a controlled way and goes on when it
-        returns, and a placement that has not started is refused. base_faults from
-        LATCHING (the base fell back to Passive: wheel drop, cliff) latch a stop until Resume."""
+        The controller proposes; the safety layer (fleet/safety.py) decides what the base gets.
+        pose_ok: the own pose is good enough to move on (a robot on GNSS: the fix gate passes);
+        a placement that has not started is refused without it. base_faults in LATCHING (the
+        base fell back to Passive, or was power-cycled) latch a stop until Resume. nearest_m:
+        the centre distance to the nearest other robot (from their fresh poses), None if unknown."""
         self.pose_ok = pose_ok
         latched = base_faults & LATCHING
         if latched and self.base_fault is None:
             self.base_fault = sorted(latched)[0]
             self.faults.add(f"base_{self.base_fault}")
         self.apply_pending()
-        if self.estop:
-            return self._report("estop", 0.0, 0.0)
-        if self.base_fault is not None:
-            return self._report("stopped", 0.0, 0.0)  # the base has stopped its motors itself
-        if self.stopped_by_command:
-            return self._stop_towards_zero("stopping" if self._moving() else "stopped")
-        if not pose_ok and self.role in ("leader", "follower"):
-            self.faults.add("pose_not_ok")
-            return self._stop_towards_zero("stopping" if self._moving() else "stopped")
-        self.faults.discard("pose_not_ok")
-        if self.role == "leader" and self._ref is not None and self._leader is not None:
+        ctl: CtlCommand | None = None
+        err: tuple[float, float, float] | None = None
+        age: float | None = None
+        ppose, arrival = self.parent_pose()
+        if self.role == "follower" and ppose is not None:
+            age = now_s - arrival
+        runs = (
+            not self.estop and self.base_fault is None and not self.stopped_by_command and pose_ok
+            and (self.role == "leader" or (age is not None and age <= self.cfg.stale_after_s))
+        )
+        if runs and self.role == "leader" and self._ref is not None and self._leader is not None:
             window = self._ref.window(self._k, self._leader.params.horizon + 1)
-            cmd = self._leader.step(pose, window, applied)
-            self._k += 1
+            ctl = self._leader.step(pose, window, applied)
+            self._k += 1  # the reference advances only while the leader is under control
             xr, yr, thr, _, _ = self._ref.at(self._k - 1)
             err = (pose[0] - xr, pose[1] - yr, wrap_angle(pose[2] - thr))
-            return self._report("leader", cmd.v_mps, cmd.omega_radps, err, None, cmd)
-        if self.role == "follower" and self._follower is not None and self.slot is not None:
-            ppose, arrival = self.parent_pose()
-            age = now_s - arrival
-            if ppose is None or age > self.cfg.stale_after_s:
-                self.faults.add("stale_parent")
-                rep = self._stop_towards_zero("stopping" if self._moving() else "stopped")
-                rep.parent_age_s = None if ppose is None else age
-                return rep
-            self.faults.discard("stale_parent")
+        elif runs and self.role == "follower" and self._follower is not None and self.slot is not None and ppose is not None:
             par = (ppose.x_m, ppose.y_m, ppose.theta_rad)
-            cmd = self._follower.step(pose, par, (ppose.v_mps, ppose.omega_radps), applied)
+            ctl = self._follower.step(pose, par, (ppose.v_mps, ppose.omega_radps), applied)
             err = formation_error(formation_state(par, pose), self.slot)
-            return self._report("follower", cmd.v_mps, cmd.omega_radps, err, age, cmd)
-        return self._stop_towards_zero("idle")
+        verdict = self.safety.step(SafetyInputs(
+            now_s=now_s,
+            role=self.role if self.role in ("leader", "follower") and (self._leader or self._follower) else "none",
+            proposed=None if ctl is None else (ctl.v_mps, ctl.omega_radps),
+            qp_ok=True if ctl is None else bool(ctl.result.ok),
+            parent_age_s=age,
+            pose_ok=pose_ok,
+            nearest_m=nearest_m,
+            estop=self.estop,
+            stopped=self.stopped_by_command,
+            base_latched=self.base_fault is not None,
+        ))
+        self.transient = verdict.faults
+        self.last = StepReport(verdict.mode, verdict.v_mps, verdict.omega_radps, err, age, ctl)
+        return self.last
+
+    def all_faults(self) -> set[str]:
+        """Latched and bookkeeping faults, and the ones that explain this period's command."""
+        return self.faults | self.transient
 
     # ------------------------------------------------------------------ commands
     def apply_pending(self) -> None:
@@ -224,32 +235,3 @@ class AgentCore:
         self.plan_id = None
         self.parent_id = None
         self.slot = None
-
-    # ------------------------------------------------------------------ helpers
-    def _moving(self) -> bool:
-        return self._out != (0.0, 0.0)
-
-    def _stop_towards_zero(self, mode: str) -> StepReport:
-        """A controlled stop: decelerate within the limits (stop category 1)."""
-        lim, T = self.cfg.limits, self.cfg.period_s
-        v, w = self._out
-        dv = min(abs(v), lim.accel_mps2 * T) if np.isfinite(lim.accel_mps2) else abs(v)
-        dw = min(abs(w), lim.alpha_radps2 * T) if np.isfinite(lim.alpha_radps2) else abs(w)
-        v = v - dv if v > 0 else v + dv
-        w = w - dw if w > 0 else w + dw
-        return self._report(mode, v, w)
-
-    def _report(
-        self,
-        mode: str,
-        v: float,
-        w: float,
-        err: tuple[float, float, float] | None = None,
-        age: float | None = None,
-        ctl: CtlCommand | None = None,
-    ) -> StepReport:
-        if ctl is not None and not ctl.result.ok:
-            self.faults.add("qp_failed")
-        self._out = (v, w)
-        self.last = StepReport(mode, v, w, err, age, ctl)
-        return self.last

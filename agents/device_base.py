@@ -41,6 +41,10 @@ class DeviceBase:
         self._gate_ok = False
         self._quality = "none"
         self._applied = (0.0, 0.0)
+        # the OI rebooted under us (a brownout, a power cycle): latched until an operator's
+        # Resume re-arms the base; the agent never resumes a placement on its own after it
+        self._power_cycles_seen = 0
+        self._power_cycled = False
         if gnss is None:
             # odometry alone: the configured start pose is the truth we start from
             self.est.update_position(start_pose[0], start_pose[1], 0.01)
@@ -92,12 +96,16 @@ class DeviceBase:
         return self._gate_ok and self.est.ready and self.est.heading_known and not self.faults()
 
     def faults(self) -> set[str]:
-        out = set(self.driver.faults)
+        if self.driver.silent_resyncs > self._power_cycles_seen:
+            self._power_cycles_seen = self.driver.silent_resyncs
+            self._power_cycled = True
+        out = set(self.driver.faults) | ({"power_cycle"} if self._power_cycled else set())
         if self.gnss is not None:
             out |= {f"gnss_{f}" for f in self.gnss.faults}
         return out
 
     def rearm(self) -> None:
+        self._power_cycled = False
         self.driver.rearm()
 
     def pose_std_m(self) -> float | None:

@@ -63,7 +63,7 @@ def default_report_dir() -> Path:
 
 @dataclass
 class Formation:
-    scenario: Scenario
+    scenario: Scenario | None  # None: rebuilt from the robots' statuses after a restart
     leader: str
     slots: dict[str, tuple[str, m.Slot]]  # follower -> (parent, slot)
     phase: str  # "place", "recover", "join"
@@ -231,6 +231,9 @@ class Supervisor:
         f = self.formation
         if f is None:
             return
+        if f.scenario is None:  # rebuilt after a restart: the leader's plan is not known here
+            print(f"{PROG}: {rid} cannot join a formation rebuilt after a restart (no leader plan); place again", file=sys.stderr, flush=True)
+            return
         leader_kids = [(p, s) for (p, s) in f.slots.values() if p == f.leader]
         if leader_kids:
             last = max(leader_kids, key=lambda ps: ps[1].rho_m)[1]
@@ -285,7 +288,7 @@ class Supervisor:
                 "estop": self.estop,
                 "tick": self.tick,
                 "formation": None if f is None else {
-                    "scenario": f.scenario.name, "phase": f.phase, "leader": f.leader,
+                    "scenario": f.scenario.name if f.scenario else "(rebuilt from the robots' statuses)", "phase": f.phase, "leader": f.leader,
                     "followers": {r: {"parent": p, "rho_m": s.rho_m, "psi_rad": s.psi_rad, "beta_rad": s.beta_rad} for r, (p, s) in f.slots.items()},
                     "joined": list(f.joined),
                 },
@@ -297,6 +300,25 @@ class Supervisor:
                 "reports": list(self.reports),
             }
 
+    def rebuild(self, timeout_s: float = 1.0) -> int:
+        """After a restart: the fleet's state from the robots' status queryables (roles, parents,
+        slots), so no robot is lost and nothing is re-sent. Returns how many robots answered."""
+        dec = codec.Decoder(m.Status)
+        found: dict[str, m.Status] = {}
+        for r in self.s.get(keys.all_status(self.fleet), timeout=timeout_s):
+            if r.ok is not None and (st := dec.try_decode(r.ok.payload.to_bytes())) is not None:
+                found[st.robot_id] = st
+        with self._lock:
+            self.status.update(found)
+            leaders = [st.robot_id for st in found.values() if st.role == "leader"]
+            if len(leaders) == 1 and self.formation is None:
+                slots = {
+                    st.robot_id: (st.parent_id, st.slot) for st in found.values()
+                    if st.role == "follower" and st.parent_id is not None and st.slot is not None
+                }
+                self.formation = Formation(None, leaders[0], slots, "rebuilt")  # type: ignore[arg-type]
+        return len(found)
+
     # ------------------------------------------------------------------ the supervisor's loop
     def run(self, max_s: float, tick_limit: int = 0) -> None:
         start = time.monotonic()
@@ -306,7 +328,7 @@ class Supervisor:
             for rid in joins:
                 self.join(rid)
             self._watch_placement()
-            if self.lockstep and self.formation is not None:
+            if self.lockstep and self.formation is not None and self.formation.scenario is not None:
                 if not self.ticking:
                     self.ticking = self._all_commands_arrived()
                     if not self.ticking:
@@ -394,8 +416,12 @@ def main(argv: list[str]) -> int:
     sup.placed_tol_m, sup.placed_hold_s = args.placed_tol_m, args.placed_hold_s
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: sup.stop())
-    print(f"{PROG}: fleet {args.fleet} ({args.clock}) ready", file=sys.stderr, flush=True)
     try:
+        n = sup.rebuild()
+        if n:
+            f = sup.formation
+            print(f"{PROG}: rebuilt from {n} robots' statuses" + (f": leader {f.leader}, {len(f.slots)} followers" if f else ""), file=sys.stderr, flush=True)
+        print(f"{PROG}: fleet {args.fleet} ({args.clock}) ready", file=sys.stderr, flush=True)
         sup.run(args.max_seconds)
     finally:
         sup.close()

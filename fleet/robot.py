@@ -13,6 +13,7 @@ from typing import Annotated, Literal
 
 import msgspec
 
+from fleet.errors import ConfigError
 from fleet.gnss_gate import GnssConfig
 from fleet.scenario import Limits, MpcConfig, Pose, RobotId, _Config, decode_toml, read_config
 
@@ -35,6 +36,27 @@ class EstimatorConfig(_Config, kw_only=True):
     start_heading_std_deg: Annotated[float, msgspec.Meta(gt=0, le=180)] = 10.0
 
 
+class SafetyFile(_Config, kw_only=True):
+    """The robot's [safety] table (fleet/safety.py): what stops or slows it besides the stale
+    parent (stale_periods above), e-stop and a lost fix."""
+
+    qp_hold_periods: Annotated[int, msgspec.Meta(ge=0, le=10)] = 1  # a failed QP: hold, then stop
+    separation_stop_m: Annotated[float, msgspec.Meta(ge=0, le=100)] = 0.0  # another robot closer: stop (0 = off)
+    separation_slow_m: Annotated[float, msgspec.Meta(ge=0, le=100)] = 0.0  # ... closer: slow (0 = off)
+    slow_factor: Annotated[float, msgspec.Meta(ge=0, le=1)] = 0.3
+    others_stale_s: Annotated[float, msgspec.Meta(gt=0, le=10)] = 0.5  # older poses of others do not count
+    # a controlled stop's deceleration, harder than the MPC's accel limit if wanted (0 = the limits)
+    stop_decel_mps2: Annotated[float, msgspec.Meta(ge=0, le=20)] = 0.0
+    stop_alpha_radps2: Annotated[float, msgspec.Meta(ge=0, le=50)] = 0.0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.separation_slow_m and self.separation_slow_m < self.separation_stop_m:
+            raise ConfigError(
+                f"separation_slow_m: {self.separation_slow_m} < separation_stop_m {self.separation_stop_m} (slow first, then stop)"
+            )
+
+
 class RobotFile(_Config, kw_only=True):
     id: RobotId | None = None  # when given, must match --id
     period_s: Annotated[float, msgspec.Meta(gt=0, le=1)] = 0.05
@@ -45,6 +67,7 @@ class RobotFile(_Config, kw_only=True):
     base: BaseConfig = BaseConfig()
     estimator: EstimatorConfig = EstimatorConfig()
     gnss: GnssConfig | None = None  # needed for `tcr agent --gnss nmea:URL`
+    safety: SafetyFile = SafetyFile()
 
 
 def load_robot(path: str | os.PathLike[str]) -> RobotFile:

@@ -57,7 +57,8 @@ def test_placement_on_emulated_devices_with_rtk_noise_and_an_unplugged_receiver(
     # mid-run, the leader's receiver is unplugged for a second: it stops, then carries on
     until("the leader at cruise speed", lambda: (p := fleet.last_pose("tcr-1")) is not None and p.v_mps > 0.25, 30.0, 0.05)
     fleet.procs["emu-tcr-1"].send_signal(signal.SIGUSR1)
-    until("the leader stopped for want of a fix", lambda: "gnss_port_lost" in fleet.robot("tcr-1").get("faults", []), 5.0, 0.05)
+    until("the leader stopped for want of a fix", lambda: "gnss_port_lost" in fleet.robot("tcr-1").get("faults", [])
+          and (p := fleet.last_pose("tcr-1")) is not None and p.v_mps == 0.0, 5.0, 0.02)
     fleet.procs["emu-tcr-1"].send_signal(signal.SIGUSR1)
     until("the leader moving again", lambda: (p := fleet.last_pose("tcr-1")) is not None and p.v_mps > 0.1 and p.quality == "rtk_fixed", 10.0, 0.05)
     reports = until("the as-placed report", lambda: fleet.status()["reports"], 150.0, 0.5)
@@ -78,8 +79,8 @@ def test_placement_on_emulated_devices_with_rtk_noise_and_an_unplugged_receiver(
     still = next(t for t, vl, vr in wheels if t >= t_gone and vl == 0.0 and vr == 0.0)
     moving = next(t for t, vl, vr in wheels if t >= t_back and (vl != 0.0 or vr != 0.0))
     print(f"receiver unplugged -> wheels stopped after {1e3 * (still - t_gone):.0f} ms; plugged back -> moving after {1e3 * (moving - t_back):.0f} ms")
-    # a controlled stop from 0.3 m/s within 1.5 m/s^2 takes 0.2 s, plus at most a period to notice
-    assert still - t_gone <= 0.3, still - t_gone
+    # a controlled stop at the robot file's 3 m/s^2 from <= 0.5 m/s takes <= 0.17 s, plus a period to notice
+    assert still - t_gone <= 0.25, still - t_gone
     tgt = targets(load_scenario("demo-place"))
     for rid, t in truth.items():
         dev_m = math.hypot(t["x_m"] - tgt[rid][0], t["y_m"] - tgt[rid][1])

@@ -56,7 +56,13 @@ def test_join_mid_placement_replans_the_leader_only(fleet: LoopbackFleet) -> Non
     until("the leader moving", lambda: (p := fleet.last_pose("tcr-1")) is not None and p.x_m > 0.3, 20.0)
     fleet.agent("tcr-4", "demo-place", "--pose=-3,0,0")
     until("tcr-4 joined", lambda: "tcr-4" in (fleet.status().get("formation") or {}).get("joined", []), 20.0)
-    until("everyone settled, newcomer included", lambda: settled(fleet, ["tcr-2", "tcr-3", "tcr-4"]), 90.0, 0.25)
+    try:
+        until("everyone settled, newcomer included", lambda: settled(fleet, ["tcr-2", "tcr-3", "tcr-4"]), 90.0, 0.25)
+    except AssertionError:
+        for r in ("tcr-1", "tcr-2", "tcr-3", "tcr-4"):
+            st = fleet.robot(r)
+            print("DBG", r, st.get("mode"), st.get("error"), st.get("faults"), st.get("x_m"), st.get("y_m"))
+        raise
     sent = fleet.status()["commands_sent"]
     # the followers already in the formation received nothing new: literally one command each
     assert sent["tcr-2"] == {"place/AssignFollower": 1}

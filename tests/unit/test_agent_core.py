@@ -60,7 +60,7 @@ def test_stale_parent_gives_a_controlled_stop_within_the_limits(v0: float) -> No
     c = follower()
     c.step(0.0, (-1.0, 0.0, 0.0), (0.0, 0.0))
     c.on_parent_pose(pose_msg("tcr-1", 1, 0.0, 0.0, 0.0, v=v0), arrival_s=0.0)
-    c._out = (v0, 0.4)  # as if the robot was moving at v0 when its parent went silent
+    c.safety.out = (v0, 0.4)  # as if the robot was moving at v0 when its parent went silent
     lim = SC.limits
     prev = (v0, 0.4)
     modes = []
@@ -73,11 +73,11 @@ def test_stale_parent_gives_a_controlled_stop_within_the_limits(v0: float) -> No
         prev = (rep.v_mps, rep.omega_radps)
         modes.append(rep.mode)
     assert prev == (0.0, 0.0) and modes[-1] == "stopped" and "stopping" in modes
-    assert "stale_parent" in c.faults
+    assert "stale_parent" in c.all_faults()
     # fresh poses return: it follows again and the fault clears
     c.on_parent_pose(pose_msg("tcr-1", 2, 0.0, 0.0, 0.0), arrival_s=100.0)
     assert c.step(100.0, (-1.0, 0.0, 0.0), (0.0, 0.0)).mode == "follower"
-    assert "stale_parent" not in c.faults
+    assert "stale_parent" not in c.all_faults()
 
 
 def test_estop_latches_until_resume() -> None:
@@ -145,18 +145,18 @@ def test_no_placement_without_a_good_fix() -> None:
     c.on_command(m.AssignFollower(cmd_id=1, parent_id="tcr-1", slot=m.Slot(rho_m=1.0, psi_rad=math.pi, beta_rad=0.0)))
     rep = c.step(T, (0.0, 0.0, 0.0), (0.0, 0.0), pose_ok=False)
     assert c.role == "none" and rep.mode == "idle"
-    assert c.commands_refused == {"AssignFollower": 1} and "refused_no_fix" in c.faults
+    assert c.commands_refused == {"AssignFollower": 1} and "refused_no_fix" in c.all_faults()
     # the supervisor asks again once the fix is good: taken
     c.step(2 * T, (0.0, 0.0, 0.0), (0.0, 0.0), pose_ok=True)
     c.on_command(m.AssignFollower(cmd_id=2, parent_id="tcr-1", slot=m.Slot(rho_m=1.0, psi_rad=math.pi, beta_rad=0.0)))
     c.step(3 * T, (0.0, 0.0, 0.0), (0.0, 0.0), pose_ok=True)
-    assert c.role == "follower" and "refused_no_fix" not in c.faults
+    assert c.role == "follower" and "refused_no_fix" not in c.all_faults()
 
 
 def test_a_lost_fix_mid_run_stops_within_the_limits_and_the_run_goes_on_when_it_returns() -> None:
     c = follower()
     c.step(0.0, (-1.0, 0.0, 0.0), (0.0, 0.0))
-    c._out = (0.5, 0.0)
+    c.safety.out = (0.5, 0.0)
     prev, k = (0.5, 0.0), 1
     while prev != (0.0, 0.0):
         c.on_parent_pose(pose_msg("tcr-1", k, 0.0, 0.0, 0.0), arrival_s=k * T)
@@ -164,11 +164,11 @@ def test_a_lost_fix_mid_run_stops_within_the_limits_and_the_run_goes_on_when_it_
         assert rep.mode in ("stopping", "stopped")
         assert abs(rep.v_mps - prev[0]) <= SC.limits.accel_mps2 * T + 1e-12
         prev, k = (rep.v_mps, rep.omega_radps), k + 1
-    assert "pose_not_ok" in c.faults and c.role == "follower"
+    assert "pose_not_ok" in c.all_faults() and c.role == "follower"
     assert k - 1 <= math.ceil(0.5 / (SC.limits.accel_mps2 * T))
     c.on_parent_pose(pose_msg("tcr-1", k, 0.0, 0.0, 0.0), arrival_s=k * T)
     assert c.step(k * T, (-1.0, 0.0, 0.0), (0.0, 0.0), pose_ok=True).mode == "follower"
-    assert "pose_not_ok" not in c.faults
+    assert "pose_not_ok" not in c.all_faults()
 
 
 def test_a_base_fallen_to_passive_latches_until_resume() -> None:
@@ -178,10 +178,10 @@ def test_a_base_fallen_to_passive_latches_until_resume() -> None:
     assert c.step(0.0, (-1.0, 0.0, 0.0), (0.0, 0.0)).mode == "follower"
     rep = c.step(T, (-1.0, 0.0, 0.0), (0.0, 0.0), base_faults={"passive"})
     assert (rep.mode, rep.v_mps, rep.omega_radps) == ("stopped", 0.0, 0.0)
-    assert "base_passive" in c.faults
+    assert "base_passive" in c.all_faults()
     # the base recovered by itself: still latched, nothing moves
     c.on_parent_pose(pose_msg("tcr-1", 2, 0.0, 0.0, 0.0), arrival_s=2 * T)
     assert c.step(2 * T, (-1.0, 0.0, 0.0), (0.0, 0.0)).mode == "stopped"
     c.on_command(m.Resume(cmd_id=9))
     assert c.step(2 * T, (-1.0, 0.0, 0.0), (0.0, 0.0)).mode == "follower"
-    assert "base_passive" not in c.faults
+    assert "base_passive" not in c.all_faults()
