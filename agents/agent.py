@@ -90,6 +90,7 @@ class AgentNode:
         self.ticks: queue.Queue[int] = queue.Queue()
         self._stop = threading.Event()
         self._parent_sub: zenoh.Subscriber | None = None
+        self._parent_alive_sub: zenoh.Subscriber | None = None
         self._parent_of_sub: str | None = None
         self._pose_dec = codec.Decoder(m.Pose)
         self._cmd_dec = codec.Decoder(m.Command)
@@ -234,9 +235,23 @@ class AgentNode:
         if self._parent_sub is not None:
             self._parent_sub.undeclare()
             self._parent_sub = None
+        if self._parent_alive_sub is not None:
+            self._parent_alive_sub.undeclare()
+            self._parent_alive_sub = None
         if want is not None:
             self._parent_sub = self.s.declare_subscriber(keys.pose_key(self.fleet, want), self._on_parent)
+            # a parent that dies (its socket closes) is known in milliseconds by its liveliness
+            # token; a hung one only by the age of its pose (the staleness check)
+            self._parent_alive_sub = self.s.liveliness().declare_subscriber(keys.alive_key(self.fleet, want), self._on_parent_alive)
         self._parent_of_sub = want
+
+    def _on_parent_alive(self, sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.DELETE:
+            self.core.on_parent_lost(str(sample.key_expr).rsplit("/", 1)[-1])
+            self._parent_evt.set()  # a follower waiting for its parent's pose runs now
+            if self.lockstep:
+                with self._tick_cv:
+                    self._tick_cv.notify_all()
 
     # ------------------------------------------------------------------ one period
     def period(self, now_s: float, tick: int = -1) -> StepReport:
@@ -373,8 +388,9 @@ class AgentNode:
         self.base.command(0.0, 0.0)
         for s in self._subs:
             s.undeclare()
-        if self._parent_sub is not None:
-            self._parent_sub.undeclare()
+        for sub in (self._parent_sub, self._parent_alive_sub):
+            if sub is not None:
+                sub.undeclare()
         self._queryable.undeclare()
         self._pose_queryable.undeclare()
         self._token.undeclare()

@@ -107,6 +107,14 @@ class AgentCore:
             ):
                 self._parent = _Parent(pose, arrival_s)
 
+    def on_parent_lost(self, robot_id: str) -> None:
+        """The parent's liveliness token went away (its process died): forget its pose, so
+        the next period stops (a stale parent) instead of waiting for the pose to age."""
+        if robot_id != self.parent_id:
+            return
+        with self._lock:
+            self._parent = _Parent()
+
     def parent_pose(self) -> tuple[m.Pose | None, float]:
         with self._lock:
             return self._parent.pose, self._parent.arrival_s

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import msgspec
 import pytest
 
 from agents.base import SimBase
@@ -185,3 +186,32 @@ def test_a_base_fallen_to_passive_latches_until_resume() -> None:
     c.on_command(m.Resume(cmd_id=9))
     assert c.step(2 * T, (-1.0, 0.0, 0.0), (0.0, 0.0)).mode == "follower"
     assert "base_passive" not in c.all_faults()
+
+
+@pytest.mark.parametrize("skew_s", [5.0, -5.0])
+def test_a_parent_clock_5_s_off_changes_nothing_in_staleness(skew_s: float) -> None:
+    """Staleness is the arrival time on the receiver's clock; the sender's stamp is never used."""
+    runs = []
+    for skew in (0.0, skew_s):
+        c = follower()
+        c.apply_pending()
+        out = []
+        for k in range(1, 30):
+            if k < 15 or k > 22:  # the parent goes quiet for 8 periods in the middle
+                p = pose_msg("tcr-1", k, 0.3 * k * T, 0.0, 0.0)
+                c.on_parent_pose(msgspec.structs.replace(p, stamp_ns=max(0, p.stamp_ns + int((skew + 10.0) * 1e9))), arrival_s=k * T)
+            rep = c.step(k * T, (0.3 * k * T - 1.0, 0.0, 0.0), (0.3, 0.0))
+            out.append((rep.mode, rep.v_mps, rep.omega_radps, rep.parent_age_s))
+        runs.append(out)
+    assert runs[0] == runs[1]
+    assert ("stopping" in [r[0] for r in runs[0]]) and runs[0][-1][0] == "follower"
+
+
+def test_a_dead_parent_stops_its_follower_at_once() -> None:
+    c = follower()
+    c.apply_pending()
+    c.on_parent_pose(pose_msg("tcr-1", 1, 0.0, 0.0, 0.0), arrival_s=0.0)
+    assert c.step(0.0, (-1.0, 0.0, 0.0), (0.3, 0.0)).mode == "follower"
+    c.on_parent_lost("tcr-1")  # its liveliness token went away: no waiting for the pose to age
+    assert c.step(T, (-1.0, 0.0, 0.0), (0.3, 0.0)).mode in ("stopping", "stopped")
+    assert "stale_parent" in c.all_faults()
