@@ -152,7 +152,7 @@ class AgentCore:
         age: float | None = None
         ppose, arrival = self.parent_pose()
         if self.role == "follower" and ppose is not None:
-            age = now_s - arrival
+            age = max(0.0, now_s - arrival)  # the pose may have arrived after now_s was read
         runs = (
             not self.estop and self.base_fault is None and not self.stopped_by_command and pose_ok
             and (self.role == "leader" or (age is not None and age <= self.cfg.stale_after_s))
