@@ -293,7 +293,11 @@ class AgentNode:
         wall = time.monotonic()
         if wall - self._last_status >= STATUS_EVERY_S:
             self._last_status = wall
-            self._pub_status.put(codec.encode(self.status()))
+            try:
+                self._pub_status.put(codec.encode(self.status()))
+            except ProtocolError as err:  # a status out of its bounds is a bug to see, never a reason to stop driving
+                self.core.faults.add("status_unencodable")
+                print(f"{PROG}: status not sent: {err}", file=sys.stderr, flush=True)
         return rep
 
     def _wait_parent_tick(self, tick: int, timeout_s: float = 5.0) -> None:
