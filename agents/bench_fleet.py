@@ -4,6 +4,11 @@ latency: a leader and a follower agent (real processes, real time, 20 Hz) in pla
 follower reports, per period, the time from its parent's pose publication to its own command
 being ready (transport + waiting for its period, phase-locked to the parent's, + the MPC step),
 plus the transport alone and the step alone; both stamps are the one host's monotonic clock.
+With --tls the same measurement runs three times: as the default peers on plain TCP, as TCP
+clients of the router, and as clients over mTLS with the router enforcing the fleet's access
+control (certificates by tcr certs in a temp folder); then, because sequential runs on a shared
+machine drift, pose-sized round trips through a TCP router and an mTLS router in alternating
+blocks isolate what TLS itself costs.
 
 fleet: N agent processes in real time at 20 Hz (one leader, N-1 followers in a chain-free star
 on rings of slots), Zenoh clients of one router; each reports missed deadlines (overruns) and
@@ -12,18 +17,24 @@ the lateness of its period starts (jitter); RSS is read from /proc. N = 50 is th
 
 from __future__ import annotations
 
+import argparse
 import math
 import os
+import tempfile
+import threading
 import time
 from pathlib import Path
 
 import numpy as np
+import zenoh
 
+from agents import certs_cmd
 from agents.console import Parser, error, table, write_json
 from agents.demo import Fleet, scenario_text, wait_alive, wait_port
 from agents.request_cmd import ask
-from agents.zenoh_cfg import free_tcp_port, loopback_session
+from agents.zenoh_cfg import free_tcp_port, loopback_session, open_session
 from fleet.errors import TcrError
+from protocols import keys
 from protocols import messages as m
 
 
@@ -40,48 +51,161 @@ def rss_mb(pid: int) -> float | None:
 def latency_main(argv: list[str]) -> int:
     p = Parser(prog="tcr bench latency", description="Parent pose -> follower command on loopback.")
     p.add_argument("--seconds", type=float, default=20.0)
+    p.add_argument("--tls", action="store_true",
+                   help="also run it over mTLS with access control (certificates in a temp folder) and as TCP clients of the router, side by side")
+    p.add_argument("--pings", type=int, default=4000, help="with --tls: round trips through a router, TCP and mTLS in alternating blocks")
     p.add_argument("--json", metavar="OUT")
     args = p.parse_args(argv)
     out = Path(f"runs/bench-latency-{time.strftime('%Y%m%d-%H%M%S')}")
-    (out / "logs").mkdir(parents=True, exist_ok=True)
-    port = free_tcp_port()
-    endpoint, name = f"tcp/127.0.0.1:{port}", f"bench-{os.getpid()}"
-    procs = Fleet(out / "logs")
-    session = None
+    runs = ("tcp", "tcp-client", "tls") if args.tls else ("tcp",)
+    results: dict[str, dict] = {}
     try:
-        procs.start("router", "router", "--listen", endpoint)
+        with tempfile.TemporaryDirectory(prefix="tcr-bench-certs-") as certs:
+            for run in runs:
+                logs = out / "logs" / run if args.tls else out / "logs"
+                logs.mkdir(parents=True, exist_ok=True)
+                results[run] = _latency_run(args.seconds, out, logs, run, certs if run == "tls" else None)
+            rtt = _round_trips(certs, max(400, args.pings)) if args.tls else {}
+    except TcrError as err:
+        return error("tcr bench latency", str(err))
+    if not args.tls:
+        res = results["tcp"]
+        rows = [[k, v["p50"], v["p99"]] for k, v in res.items() if isinstance(v, dict)]
+        print(table(["part", "p50_us", "p99_us"], rows))
+        print(f"parent pose publication -> follower command: p99 {res['pose_to_command_us']['p99']:.0f} us (target <= 2000)")
+        if args.json:
+            write_json(args.json, res)
+        return 0
+    parts = [k for k, v in results["tcp"].items() if isinstance(v, dict)]
+    ratio = {base: {part: {q: _ratio(results["tls"][part][q], results[base][part][q]) for q in ("p50", "p99")} for part in parts}
+             for base in ("tcp", "tcp-client")}
+    rows = [[part] + [results[r][part][q] for r in runs for q in ("p50", "p99")]
+            + [ratio[b][part][q] for b in ("tcp", "tcp-client") for q in ("p50", "p99")] for part in parts]
+    print("tcp: peers (the default; the follower hears its leader directly); tcp-client: clients of the router;")
+    print("tls: clients of the router over mTLS, with the router's access control (what a secured fleet runs)")
+    print(table(["part (us)", "tcp p50", "tcp p99", "tcp-client p50", "tcp-client p99", "tls p50", "tls p99",
+                 "tls/tcp p50", "tls/tcp p99", "tls/tcp-client p50", "tls/tcp-client p99"], rows))
+    pc = ratio["tcp"]["pose_to_command_us"]
+    print(f"pose -> command over mTLS: p50 {_fmt(pc['p50'], 'x')}, p99 {_fmt(pc['p99'], 'x')} plain TCP (target <= 1.5x); "
+          f"p99 {_fmt(results['tls']['pose_to_command_us']['p99'], ' us', 0)} (target <= 2000)")
+    print(f"\nround trip robot -> router -> robot -> router -> robot, {rtt['tcp']['n']} pings each, TCP and mTLS blocks alternating:")
+    print(table(["link", "p50_us", "p99_us"], [[k, rtt[k]["p50"], rtt[k]["p99"]] for k in ("tcp", "tls")]
+                + [["tls/tcp", rtt["ratio"]["p50"], rtt["ratio"]["p99"]]]))
+    if args.json:
+        write_json(args.json, {"seconds": args.seconds, "runs": results, "ratio_tls_over": ratio, "round_trip_us": rtt, "target_ratio": 1.5})
+    return 0
+
+
+def _round_trips(certs: str, pings: int, block: int = 200) -> dict:
+    """Pose-sized round trips between two robots' client sessions through a router, one router
+    on plain TCP and one on mTLS with the fleet's access control (certs from the "tls" run),
+    all in this process; blocks of pings alternate between the two so that the machine's load
+    weighs on both alike. The first block of each is a warm-up."""
+    roster = certs_cmd.Roster("rtt", ("tcr-1", "tcr-2"))
+    certs_cmd.write_roster(Path(certs), roster)  # the ACL of this fleet; the certificates stay
+    acl = str(Path(certs) / certs_cmd.ACL_FILE)
+    sessions: list = []
+    links: dict[str, tuple] = {}
+
+    def open_(ep: str, mode: str, tls: bool, name: str, listen: list[str] | None = None, zcfg: str | None = None):  # noqa: ANN202
+        ns = argparse.Namespace(connect=[] if listen else [ep], listen=listen, mode=mode, zenoh_config=zcfg, lease_ms=1000,
+                                _default_listen="tcp/127.0.0.1:0", tls_dir=certs if tls else None, tls_name=name if tls else None)
+        sessions.append(open_session(ns))
+        return sessions[-1]
+
+    try:
+        for link in ("tcp", "tls"):
+            ep = f"{link}/127.0.0.1:{free_tcp_port()}"
+            open_(ep, "router", link == "tls", "router-main", [ep], acl if link == "tls" else None)
+            a, b = open_(ep, "client", link == "tls", "robot-tcr-1"), open_(ep, "client", link == "tls", "robot-tcr-2")
+            back = b.declare_publisher(keys.pose_key("rtt", "tcr-2"), congestion_control=zenoh.CongestionControl.BLOCK, express=True)
+            got = threading.Event()
+            subs = [b.declare_subscriber(keys.pose_key("rtt", "tcr-1"), lambda s, back=back: back.put(s.payload.to_bytes())),
+                    a.declare_subscriber(keys.pose_key("rtt", "tcr-2"), lambda s, got=got: got.set())]
+            pub = a.declare_publisher(keys.pose_key("rtt", "tcr-1"), congestion_control=zenoh.CongestionControl.BLOCK, express=True)
+            links[link] = (pub, got, subs, [])
+        for link, (pub, got, _, out) in links.items():  # the route exists: an echo comes back
+            deadline = time.monotonic() + 10.0
+            while True:
+                got.clear()
+                pub.put(b"probe")
+                if got.wait(0.1):
+                    break
+                if time.monotonic() > deadline:
+                    raise TcrError(f"round trips over {link}: no echo within 10 s")
+        payload = bytes(80)  # about a msgpack Pose
+        for _ in range(max(2, pings // block)):
+            for link, (pub, got, _, out) in links.items():
+                for _ in range(block):
+                    got.clear()
+                    t0 = time.perf_counter_ns()
+                    pub.put(payload)
+                    if not got.wait(2.0):
+                        raise TcrError(f"round trips over {link}: an echo was lost")
+                    out.append((time.perf_counter_ns() - t0) / 1e3)
+    finally:
+        for s in reversed(sessions):
+            s.close()
+    res: dict = {}
+    for link, (_, _, _, out) in links.items():
+        a = np.asarray(out[block:], dtype=float)
+        res[link] = {"p50": float(np.median(a)), "p99": float(np.percentile(a, 99)), "n": int(a.size)}
+    res["ratio"] = {q: res["tls"][q] / res["tcp"][q] for q in ("p50", "p99")}
+    return res
+
+
+def _fmt(v: float | None, unit: str, digits: int = 2) -> str:
+    return "-" if v is None else f"{v:.{digits}f}{unit}"
+
+
+def _ratio(a: float | None, b: float | None) -> float | None:
+    return None if a is None or not b else a / b
+
+
+def _latency_run(seconds: float, out: Path, logs: Path, run: str, certs: str | None) -> dict:
+    """One measurement: router, supervisor, leader and follower; run "tcp" (peers), "tcp-client"
+    (clients of the router) or "tls" (clients over mTLS, the router enforcing the fleet's access
+    control; certs is an empty folder for the certificates)."""
+    port = free_tcp_port()
+    name = f"bench-{os.getpid()}-{run}"
+    endpoint = f"{'tls' if certs else 'tcp'}/127.0.0.1:{port}"
+    procs = Fleet(logs)
+    session = None
+    router_args, flags = ["--listen", endpoint], {r: [] for r in ("supervisor", "tcr-1", "tcr-2")}
+    if run == "tcp-client":
+        flags = {r: ["--mode", "client"] for r in flags}
+    if certs is not None:
+        roster = certs_cmd.Roster(name, ("tcr-1", "tcr-2"), ("bench",))
+        certs_cmd.init(Path(certs), roster, days=1, ca_days=1, hosts=certs_cmd.DEFAULT_HOSTS, force=True)
+        router_args += ["--zenoh-config", str(Path(certs) / certs_cmd.ACL_FILE), "--tls-dir", certs, "--tls-name", "router-main"]
+        flags = {"supervisor": ["--tls-dir", certs, "--tls-name", "supervisor"]} | {
+            r: ["--tls-dir", certs, "--tls-name", f"robot-{r}"] for r in ("tcr-1", "tcr-2")}
+    try:
+        procs.start("router", "router", *router_args)
         wait_port(port, 10.0)
-        procs.start("supervisor", "supervisor", "--fleet", name, "--connect", endpoint, "--report-dir", str(out / "as-placed"))
+        procs.start("supervisor", "supervisor", "--fleet", name, "--connect", endpoint, "--report-dir", str(out / "as-placed"), *flags["supervisor"])
         for rid in ("tcr-1", "tcr-2"):
-            procs.start(rid, "agent", "--id", rid, "--fleet", name, "--scenario", "paper-case1-corrected", "--connect", endpoint)
-        session = loopback_session(endpoint)
+            procs.start(rid, "agent", "--id", rid, "--fleet", name, "--scenario", "paper-case1-corrected", "--connect", endpoint, *flags[rid])
+        session = loopback_session(endpoint, *((certs, "operator-bench") if certs else ()))
         wait_alive(session, name, {"tcr-1", "tcr-2"}, 30.0, procs)
         text = scenario_text("paper-case1-corrected").replace('[[followers]]\nid = "tcr-3"', '[[unused]]\nid = "tcr-3"')
         text = text[: text.index("[[unused]]")] if "[[unused]]" in text else text
         rep = ask(session, name, "place", m.PlaceRequest(scenario_toml=text), 15.0)
         if not rep.ok:
             raise TcrError(rep.message)
-        time.sleep(args.seconds)  # a benchmark's measurement window, not synchronisation
+        time.sleep(seconds)  # a benchmark's measurement window, not synchronisation
         st = ask(session, name, "status", m.StatusRequest(), 5.0).data["robots"]["tcr-2"]
-        res = {
-            "seconds": args.seconds,
+        return {
+            "seconds": seconds,
             "pose_to_command_us": {"p50": st["pose_to_command_p50_us"], "p99": st["pose_to_command_p99_us"]},
             "transport_us": {"p50": st["latency_p50_us"], "p99": st["latency_p99_us"]},
             "follower_step_us": {"p50": st["step_p50_us"], "p99": st["step_p99_us"]},
             "target_p99_us": 2000.0,
         }
-    except TcrError as err:
-        return error("tcr bench latency", str(err))
     finally:
         if session is not None:
             session.close()
         procs.stop_all()
-    rows = [[k, v["p50"], v["p99"]] for k, v in res.items() if isinstance(v, dict)]
-    print(table(["part", "p50_us", "p99_us"], rows))
-    print(f"parent pose publication -> follower command: p99 {res['pose_to_command_us']['p99']:.0f} us (target <= 2000)")
-    if args.json:
-        write_json(args.json, res)
-    return 0
 
 
 def star_scenario(n: int) -> str:

@@ -26,6 +26,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "plan": ("agents.plan_cmd", "lay out a work zone's cones from a standard (and draw it)"),
     "record": ("agents.record_cmd", "record a fleet's messages to an MCAP file"),
     "plot": ("agents.plot_cmd", "draw the paper-style figures from a recording"),
+    "certs": ("agents.certs_cmd", "a fleet's certificates (mTLS) and the router's access control"),
 }
 
 

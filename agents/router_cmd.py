@@ -8,7 +8,7 @@ import sys
 import threading
 
 from agents.console import Parser, error
-from agents.zenoh_cfg import add_zenoh_flags, open_session
+from agents.zenoh_cfg import add_zenoh_flags, config_dict, open_session
 from fleet.errors import TcrError
 
 PROG = "tcr router"
@@ -25,13 +25,18 @@ def main(argv: list[str]) -> int:
     args = build_parser().parse_args(argv)
     args.mode = "router"
     try:
+        cfg = config_dict(args)
         session = open_session(args)
     except (TcrError, ValueError) as err:
         return error(PROG, str(err))
+    extra = ""
+    if args.tls_dir:
+        acl = cfg.get("access_control") or {}
+        extra = f" (mTLS; access control: {len(acl.get('rules') or [])} rules)" if acl.get("enabled") else " (mTLS; no access control)"
     done = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: done.set())
-    print(f"{PROG}: listening on {', '.join(args.listen or [args._default_listen])}", file=sys.stderr, flush=True)
+    print(f"{PROG}: listening on {', '.join(cfg.get('listen', {}).get('endpoints', []))}{extra}", file=sys.stderr, flush=True)
     try:
         done.wait()
     finally:
