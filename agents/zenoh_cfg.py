@@ -30,7 +30,7 @@ def add_zenoh_flags(p: argparse.ArgumentParser, default_listen: str = "tcp/127.0
     g.add_argument("--listen", action="append", default=None, metavar="ENDPOINT", help=f"(repeatable; default {default_listen})")
     g.add_argument("--mode", choices=("peer", "client", "router"), default=None, help="default peer; client with --tls-dir")
     g.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 config; the flags above override it")
-    g.add_argument("--lease-ms", type=int, default=1000, help="transport lease (membership loss detection); default 1000")
+    g.add_argument("--lease-ms", type=int, default=500, help="transport lease: a hung process is declared lost after about this long; default 500")
     g.add_argument("--tls-dir", metavar="DIR", default=None, help="mTLS: the fleet's certificate folder (tcr certs init); endpoints tls/...")
     g.add_argument("--tls-name", metavar="NAME", default=None,
                    help="with --tls-dir: this process's certificate, DIR/NAME.crt + .key (robot-<id>, supervisor, operator-<name>, router-<name>)")
@@ -97,10 +97,12 @@ def config_dict(args: argparse.Namespace) -> dict:
                 if not ep.startswith("tls/"):
                     raise ConfigError(f"{flag} {ep}: with --tls-dir every endpoint is tls/HOST:PORT")
     base["mode"] = mode
+    # the flags give the endpoints; the file's other settings of the table (timeout_ms, retry)
+    # stay: a client started before its router is reachable then waits instead of exiting
     if listen:
-        base["listen"] = {"endpoints": listen}
+        base.setdefault("listen", {})["endpoints"] = listen
     if args.connect:
-        base["connect"] = {"endpoints": args.connect}
+        base.setdefault("connect", {})["endpoints"] = args.connect
     base.setdefault("scouting", {}).setdefault("multicast", {})["enabled"] = False
     if mode == "router":
         base["scouting"]["delay"] = 0

@@ -248,9 +248,6 @@ def test_client_example_waits_for_its_router_instead_of_failing() -> None:
     assert cfg["connect"]["endpoints"]  # with the endpoints in the file, as the units can have them
 
 
-@pytest.mark.xfail(strict=True, reason="agents/zenoh_cfg.py config_dict replaces the file's whole connect "
-                   "table with --connect's endpoints, dropping timeout_ms and retry: an agent started by systemd "
-                   "before its router is reachable exits (and is restarted) instead of waiting")
 def test_connect_flag_keeps_the_files_connect_settings() -> None:
     cfg = config_dict(zenoh_args("--zenoh-config", str(ZENOH_DIR / "client-example.json5"), "--mode", "client",
                                  "--connect", "tcp/127.0.0.1:7447"))

@@ -54,7 +54,7 @@ def test_defaults_are_a_loopback_peer() -> None:
         "mode": "peer",
         "listen": {"endpoints": ["tcp/127.0.0.1:0"]},
         "scouting": {"multicast": {"enabled": False}},
-        "transport": {"link": {"tx": {"lease": 1000, "keep_alive": 4}}},
+        "transport": {"link": {"tx": {"lease": 500, "keep_alive": 4}}},
     }
 
 
