@@ -27,6 +27,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "record": ("agents.record_cmd", "record a fleet's messages to an MCAP file"),
     "plot": ("agents.plot_cmd", "draw the paper-style figures from a recording"),
     "certs": ("agents.certs_cmd", "a fleet's certificates (mTLS) and the router's access control"),
+    "fuzz": ("agents.fuzz_cmd", "send hostile payloads to every key a running fleet listens to"),
 }
 
 

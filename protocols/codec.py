@@ -41,6 +41,10 @@ SCHEMA_VERSION = 1
 MAX_PAYLOAD_BYTES = 64 * 1024
 """Payloads above this many bytes are refused before decoding (and never encoded)."""
 
+MAX_ERROR_CHARS = 400
+"""The longest error line: msgspec quotes a bad tag or Literal value as it came (a 60 kB tag, or
+terminal escapes), so the line is clipped and its non-printable characters escaped."""
+
 T = TypeVar("T")
 
 _PREFIX = bytes([SCHEMA_VERSION])
@@ -75,6 +79,17 @@ def message_name(tp: Any) -> str:
 
 def _one_line(text: str) -> str:
     return " ".join(part.strip() for part in text.splitlines() if part.strip())
+
+
+def _clip(text: str, limit: int = MAX_ERROR_CHARS) -> str:
+    """``text`` with non-printable characters escaped (``\\x1b``), at most ``limit`` characters:
+    the head (the field at fault) and the tail (what was expected), `` ... `` between them."""
+    if not text.isprintable():
+        text = "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+    if len(text) > limit:
+        head = (limit - 5) * 3 // 5
+        text = text[:head] + " ... " + text[-(limit - 5 - head) :]
+    return text
 
 
 def _choices(info: Any, path: str) -> tuple[Any, ...] | None:
@@ -223,7 +238,7 @@ class Decoder(Generic[T]):
             value = _value_at(body, path)
             if isinstance(value, (int, float)) and not isinstance(value, bool):
                 detail += f", got {value!r}"
-        return f"{where}: {detail}" + (" (in a key)" if in_key else "")
+        return _clip(f"{where}: {detail}" + (" (in a key)" if in_key else ""))
 
     def _describe_malformed(self, err: msgspec.DecodeError, size: int) -> str:
         text = _one_line(str(err))
@@ -232,7 +247,7 @@ class Decoder(Generic[T]):
         text = text.replace("MessagePack data is malformed", "malformed msgpack")
         # msgspec counts bytes from the start of the msgpack, after the version byte
         text = _BYTE.sub(lambda b: f"(byte {int(b[1]) + 1})", text)
-        return f"{self.name}: {text[:1].lower() + text[1:]}"
+        return _clip(f"{self.name}: {text[:1].lower() + text[1:]}")
 
 
 _CHECKERS: dict[type, msgspec.msgpack.Decoder[Any]] = {}
