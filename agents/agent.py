@@ -146,11 +146,12 @@ class AgentNode:
         if pose is None:
             return
         now_ns = time.monotonic_ns()
+        arrival = pose.tick * self.core.cfg.period_s if self.lockstep else now_ns / 1e9
+        if not self.core.on_parent_pose(pose, arrival):
+            return  # a replayed or reordered pose: neither used nor counted in the latency
         # one-way latency: both stamps are this host's CLOCK_MONOTONIC, so only meaningful when
         # parent and follower share a machine (the loopback fleet); staleness never uses it
         self._latency_us.append((now_ns - pose.stamp_ns) / 1e3)
-        arrival = pose.tick * self.core.cfg.period_s if self.lockstep else now_ns / 1e9
-        self.core.on_parent_pose(pose, arrival)
         self._parent_evt.set()
         if self.lockstep:
             with self._tick_cv:

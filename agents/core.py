@@ -91,21 +91,23 @@ class AgentCore:
         self.transient: frozenset[str] = frozenset()
 
     # ------------------------------------------------------------------ inputs (any thread)
-    def on_parent_pose(self, pose: m.Pose, arrival_s: float) -> None:
-        """Keep the newest pose of the current parent (called from the subscriber callback)."""
+    def on_parent_pose(self, pose: m.Pose, arrival_s: float) -> bool:
+        """Keep the newest pose of the current parent (called from the subscriber callback).
+        Returns whether it was kept (a replayed or reordered pose is not)."""
         if pose.robot_id != self.parent_id:
-            return
+            return False
         with self._lock:
             cur, cur_arrival = self._parent.pose, self._parent.arrival_s
-            # newer by sequence (or tick); or the one we hold has gone stale, e.g. because the
-            # parent restarted and counts from 1 again: take what it sends now
-            if (
-                cur is None
-                or pose.seq > cur.seq
-                or pose.tick > cur.tick
-                or arrival_s - cur_arrival > self.cfg.stale_after_s
-            ):
+            # newer by tick in lock-step (both ticks >= 0), by sequence in real time; or the one
+            # we hold has gone stale, e.g. because the parent restarted and counts from 1 again
+            if cur is not None and pose.tick >= 0 and cur.tick >= 0:
+                newer = pose.tick > cur.tick or (pose.tick == cur.tick and pose.seq > cur.seq)
+            else:
+                newer = cur is None or pose.seq > cur.seq
+            if newer or arrival_s - cur_arrival > self.cfg.stale_after_s:
                 self._parent = _Parent(pose, arrival_s)
+                return True
+            return False
 
     def on_parent_lost(self, robot_id: str) -> None:
         """The parent's liveliness token went away (its process died): forget its pose, so

@@ -90,6 +90,8 @@ class Supervisor:
         self._pubs: dict[str, zenoh.Publisher] = {}
         self._pose_dec, self._status_dec, self._req_dec = codec.Decoder(m.Pose), codec.Decoder(m.Status), codec.Decoder(m.Request)
         self._done_dec = codec.Decoder(m.StepDone)
+        self.foreign = 0  # decodable messages under another robot's key, dropped
+        self._pose_at: dict[str, float] = {}
         self._estop_pub = session.declare_publisher(keys.estop_key(fleet), congestion_control=zenoh.CongestionControl.BLOCK)
         self._clock_pub = session.declare_publisher(keys.clock_key(fleet), congestion_control=zenoh.CongestionControl.BLOCK, express=True)
         self._done: dict[int, set[str]] = {}
@@ -136,15 +138,35 @@ class Supervisor:
 
     def _on_status(self, sample: zenoh.Sample) -> None:
         st = self._status_dec.try_decode(sample.payload.to_bytes())
+        if st is not None and st.robot_id != self._key_id(sample):
+            self.foreign += 1
+            return
         if st is not None:
             with self._lock:
                 self.status[st.robot_id] = st
 
+    def _key_id(self, sample: zenoh.Sample) -> str | None:
+        try:
+            return keys.parse_robot_key(str(sample.key_expr))[1]
+        except ProtocolError:
+            return None
+
     def _on_pose(self, sample: zenoh.Sample) -> None:
         p = self._pose_dec.try_decode(sample.payload.to_bytes())
-        if p is not None:
-            with self._lock:
+        if p is None:
+            return
+        if p.robot_id != self._key_id(sample):  # a pose under another robot's key
+            self.foreign += 1
+            return
+        now = time.monotonic()
+        with self._lock:
+            cur = self.poses.get(p.robot_id)
+            # newest by sequence (by tick in lock-step), or a restarted robot counting afresh
+            # once what we hold is old: a replayed or reordered pose never moves the record
+            newer = cur is None or (p.tick > cur.tick if p.tick >= 0 and cur.tick >= 0 else p.seq > cur.seq)
+            if newer or now - self._pose_at.get(p.robot_id, 0.0) > 0.5:
                 self.poses[p.robot_id] = p
+                self._pose_at[p.robot_id] = now
 
     def _on_done(self, sample: zenoh.Sample) -> None:
         d = self._done_dec.try_decode(sample.payload.to_bytes())
@@ -298,6 +320,11 @@ class Supervisor:
                     "name": self.watch.name, "completed_s": self.watch.completed_s, "cones": self.watch.rows(),
                 },
                 "reports": list(self.reports),
+                "rejected_messages": {
+                    "pose": self._pose_dec.rejected, "status": self._status_dec.rejected,
+                    "request": self._req_dec.rejected, "step_done": self._done_dec.rejected,
+                    "foreign_key": self.foreign,
+                },
             }
 
     def rebuild(self, timeout_s: float = 1.0) -> int:
