@@ -163,7 +163,9 @@ def result_from_recording(rec: Recording, sc: Scenario, title: str | None = None
         when = lambda x: float(np.interp(x, log, tick_t))  # noqa: E731
     times = {rid: (ps.tick * T if lockstep else ps.t_s) for rid, ps in posed.items()}
     t0 = min(float(ts.min()) for ts in times.values())
-    t1 = max(float(ts.max()) for ts in times.values())
+    # the grid ends where every robot still has poses (a recording stops between two robots'
+    # publications: a longer grid would leave the last sample of some robot outside its span)
+    t1 = max(t0, min(float(ts.max()) for ts in times.values()))
     n = max(1, int(math.floor((t1 - t0) / T + 1e-9)))
     t = t0 + np.arange(n + 1) * T
     timeline = role_timeline(rec, when)

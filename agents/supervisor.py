@@ -327,16 +327,27 @@ class Supervisor:
                 },
             }
 
-    def rebuild(self, timeout_s: float = 1.0) -> int:
+    def rebuild(self, settle_s: float = 0.5, deadline_s: float = 5.0) -> int:
         """After a restart: the fleet's state from the robots' status queryables (roles, parents,
-        slots), so no robot is lost and nothing is re-sent. Returns how many robots answered."""
+        slots), so no robot is lost and nothing is re-sent. A fresh session learns the others'
+        queryables over a moment, so it asks again until every robot alive (liveliness, with
+        history) has answered, or deadline_s. Returns how many robots answered."""
         dec = codec.Decoder(m.Status)
         found: dict[str, m.Status] = {}
-        for r in self.s.get(keys.all_status(self.fleet), timeout=timeout_s):
-            if r.ok is not None and (st := dec.try_decode(r.ok.payload.to_bytes())) is not None:
-                found[st.robot_id] = st
+        start = time.monotonic()
+        while True:
+            for r in self.s.get(keys.all_status(self.fleet), timeout=1.0):
+                if r.ok is not None and (st := dec.try_decode(r.ok.payload.to_bytes())) is not None:
+                    found[st.robot_id] = st
+            with self._lock:
+                alive = set(self.alive)
+            waited = time.monotonic() - start
+            if (alive and alive <= set(found)) or (not alive and waited >= settle_s) or waited >= deadline_s:
+                break
+            time.sleep(0.1)
         with self._lock:
-            self.status.update(found)
+            for rid, st in found.items():
+                self.status.setdefault(rid, st)
             leaders = [st.robot_id for st in found.values() if st.role == "leader"]
             if len(leaders) == 1 and self.formation is None:
                 slots = {
