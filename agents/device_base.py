@@ -59,6 +59,9 @@ class DeviceBase:
 
     # ------------------------------------------------------------------ the period
     def sense(self, now_s: float) -> None:
+        if self.driver.silent_resyncs > self._power_cycles_seen:  # the OI rebooted since last period
+            self._power_cycles_seen = self.driver.silent_resyncs
+            self._power_cycled = True
         odo = self.driver.odometry()
         if odo is not None:
             _, left, right = odo
@@ -96,9 +99,6 @@ class DeviceBase:
         return self._gate_ok and self.est.ready and self.est.heading_known and not self.faults()
 
     def faults(self) -> set[str]:
-        if self.driver.silent_resyncs > self._power_cycles_seen:
-            self._power_cycles_seen = self.driver.silent_resyncs
-            self._power_cycled = True
         out = set(self.driver.faults) | ({"power_cycle"} if self._power_cycled else set())
         if self.gnss is not None:
             out |= {f"gnss_{f}" for f in self.gnss.faults}

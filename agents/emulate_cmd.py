@@ -25,22 +25,12 @@ from pathlib import Path
 
 from agents.console import Parser, error, write_json
 from agents.devices.create2_emu import Create2Emulator
-from agents.devices.gnss_emu import DEFAULT_ORIGIN, GnssEmulator
+from agents.devices.gnss_emu import DEFAULT_ORIGIN, GnssEmulator, _floats
 from agents.devices.simrobot import SimRobot
 from fleet.errors import TcrError
 from fleet.geodesy import LocalFrame
 
 PROG = "tcr emulate"
-
-
-def _floats(text: str, n: int, flag: str) -> tuple[float, ...]:
-    try:
-        vals = tuple(float(a) for a in text.split(","))
-    except ValueError:
-        vals = ()
-    if len(vals) != n or not all(math.isfinite(v) for v in vals):
-        raise TcrError(f"{flag}: expected {n} comma-separated finite numbers, got {text!r}")
-    return vals
 
 
 def build_robot_parser() -> argparse.ArgumentParser:

@@ -13,7 +13,7 @@ import math
 from dataclasses import dataclass, field
 
 from fleet.formation import Slot, desired_pose
-from fleet.planning import build_path
+from fleet.planning import path_end
 from fleet.scenario import Scenario
 
 #: a cone stands where it should when its centre is within this of the target (m)
@@ -23,9 +23,7 @@ DEFAULT_TOL_M = 0.05
 def targets(sc: Scenario, leader_start: tuple[float, float, float] | None = None) -> dict[str, tuple[float, float, float]]:
     """Each robot's final pose (x_m, y_m, theta_rad) when the placement is done."""
     ld = sc.leader
-    path = build_path(leader_start or tuple(ld.pose), ld.path)
-    xs, ys, hs, _ = path.sample([path.length_m])
-    out = {ld.id: (float(xs[0]), float(ys[0]), float(hs[0]))}
+    out = {ld.id: path_end(leader_start or tuple(ld.pose), ld.path)}
     pending = list(sc.followers)
     while pending:  # parents before children (the scenario's tree is checked acyclic)
         left = []

@@ -43,6 +43,13 @@ def build_path(start: tuple[float, float, float], spec: PathSpec) -> Path:
     raise TypeError(f"unknown path spec {type(spec).__name__}")
 
 
+def path_end(start: tuple[float, float, float], spec: PathSpec) -> tuple[float, float, float]:
+    """Where a leader's path from start ends: (x, y, heading)."""
+    p = build_path(start, spec)
+    x, y, h, _ = p.sample([p.length_m])
+    return float(x[0]), float(y[0]), float(h[0])
+
+
 def build_profile(distance_m: float, spec: SpeedSpec) -> SpeedProfile:
     """The speed profile that covers distance_m (eq. 44-51, or jerk-limited)."""
     match spec:

@@ -79,7 +79,9 @@ import numpy as np
 from fleet import standards as std
 from fleet.errors import ConfigError, PlanningError
 from fleet.paths import LinePath, Path, PolylinePath
-from fleet.planning import build_path, build_profile
+from fleet.formation import Slot as GeoSlot
+from fleet.formation import desired_pose
+from fleet.planning import build_path, build_profile, path_end
 from fleet.scenario import (
     Limits,
     MpcConfig,
@@ -1262,7 +1264,7 @@ def layout_scenarios(layout: Layout, base: Motion | Scenario | None = None) -> t
 
     # --- placement
     start, path = _leader_path(layout, s_l - travel, d_start, s_l, d_l)
-    end = _path_end(start, path)
+    end = path_end(start, path)
     form = formation(layout, end)
     poses = dict(layout.staging)
     leader = {"id": lc.robot_id, "pose": list(start), "path": path}
@@ -1298,7 +1300,7 @@ def layout_scenarios(layout: Layout, base: Motion | Scenario | None = None) -> t
         along, left = c * dx + s * dy, -s * dx + c * dy
         rho = math.hypot(along, left)
         psi = math.atan2(left, along) % (2.0 * math.pi)
-        px, py = desired_xy(end, at_cone[rid].slot)  # type: ignore[arg-type]
+        px, py, _ = desired_pose(end, GeoSlot(*at_cone[rid].slot))  # type: ignore[arg-type]
         rfollowers.append(
             {"id": rid, "pose": [px, py, end[2]], "parent": lc.robot_id, "slot": {"rho_m": rho, "psi_rad": psi, "beta_rad": 0.0}}
         )
@@ -1312,18 +1314,6 @@ def layout_scenarios(layout: Layout, base: Motion | Scenario | None = None) -> t
         rfollowers,
     )
     return place, recover
-
-
-def desired_xy(leader: tuple[float, float, float], slot: tuple[float, float, float]) -> tuple[float, float]:
-    """x_f = x_l + rho cos(psi + th_l), y_f = y_l + rho sin(psi + th_l) (fleet.formation, eq. 5)."""
-    rho, psi, _ = slot
-    return leader[0] + rho * math.cos(psi + leader[2]), leader[1] + rho * math.sin(psi + leader[2])
-
-
-def _path_end(start: tuple[float, float, float], spec: QuinticSpec | PolylineSpec) -> tuple[float, float, float]:
-    p = build_path(start, spec)
-    x, y, h, _ = p.sample(np.array([p.length_m]))
-    return float(x[0]), float(y[0]), float(h[0])
 
 
 def cone_errors(layout: Layout, final_poses: dict[str, tuple[float, float, float]]) -> dict[str, float]:

@@ -11,6 +11,7 @@ import threading
 import time
 from collections import deque
 
+from fleet.diffdrive import DiffDrive
 from fleet.kinematics import step
 
 
@@ -21,6 +22,7 @@ class SimRobot:
         self._lock = threading.Lock()
         self._pose = (float(pose[0]), float(pose[1]), float(pose[2]))
         self.wheelbase_m = wheelbase_m
+        self._diff = DiffDrive(wheelbase_m=wheelbase_m, wheel_max_mps=1e9)  # the body does not clip
         self._wheels = (0.0, 0.0)  # (left_mps, right_mps) now applied
         self._travel = (0.0, 0.0)  # cumulative (left_m, right_m), signed
         self.t_s = 0.0
@@ -42,7 +44,7 @@ class SimRobot:
         """Exact zero-order-hold step of the unicycle the wheels make (v = (l+r)/2, w = (r-l)/L)."""
         with self._lock:
             vl, vr = self._wheels
-            v, w = 0.5 * (vl + vr), (vr - vl) / self.wheelbase_m
+            v, w = self._diff.from_wheels(vl, vr)
             self._pose = step(*self._pose, v, w, dt_s)
             self._travel = (self._travel[0] + vl * dt_s, self._travel[1] + vr * dt_s)
             self.t_s += dt_s
@@ -55,7 +57,7 @@ class SimRobot:
         """(v_mps, omega_radps) of the body now."""
         with self._lock:
             vl, vr = self._wheels
-        return 0.5 * (vl + vr), (vr - vl) / self.wheelbase_m
+        return self._diff.from_wheels(vl, vr)
 
     def travel(self) -> tuple[float, float]:
         with self._lock:
