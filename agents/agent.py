@@ -10,16 +10,16 @@ busy spin) or once per tick in lock-step simulation.
 from __future__ import annotations
 
 import argparse
+import gc
 import math
 import queue
 import signal
-import statistics
 import sys
 import threading
 import time
-from collections import deque
 from collections.abc import Callable
 
+import numpy as np
 import zenoh
 
 from agents.base import Base, SimBase
@@ -57,12 +57,39 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _pct(xs: deque[float]) -> tuple[float | None, float | None]:
-    """(median, p99) of the recent samples, clamped at 0; (None, None) without any."""
-    if not xs:
-        return None, None
-    a = sorted(xs)
-    return max(0.0, statistics.median(a)), max(0.0, a[min(len(a) - 1, int(0.99 * len(a)))])
+class Window:
+    """The newest n samples in a ring, and their median and p99 (a status at 4 Hz asks for
+    four of these: sorting four deques of 2000 floats took ~0.35 ms, np.partition ~0.03 ms)."""
+
+    def __init__(self, n: int = 2000) -> None:
+        self._a = np.zeros(n)
+        self._i = 0
+        self._full = False
+
+    def add(self, x: float) -> None:
+        self._a[self._i] = x
+        self._i += 1
+        if self._i == self._a.size:
+            self._i, self._full = 0, True
+
+    def __len__(self) -> int:
+        return self._a.size if self._full else self._i
+
+    def values(self) -> np.ndarray:
+        """The samples, oldest first."""
+        return np.roll(self._a, -self._i) if self._full else self._a[: self._i].copy()
+
+    def pct(self) -> tuple[float | None, float | None]:
+        """(median, p99) of the samples, clamped at 0; (None, None) without any. The median of
+        an even count is the mean of the middle two; p99 is the sample at rank int(0.99 n)."""
+        n = len(self)
+        if n == 0:
+            return None, None
+        a = self._a[:n]
+        k99 = min(n - 1, int(0.99 * n))
+        lo, hi = (n - 1) // 2, n // 2
+        s = np.partition(a, sorted({lo, hi, k99}))
+        return max(0.0, 0.5 * (float(s[lo]) + float(s[hi]))), max(0.0, float(s[k99]))
 
 
 def parse_pose(text: str) -> tuple[float, float, float]:
@@ -97,10 +124,10 @@ class AgentNode:
         self._estop_dec = codec.Decoder(m.EStop)
         self._tick_dec = codec.Decoder(m.ClockTick)
         self._tick_cv = threading.Condition()
-        self._latency_us: deque[float] = deque(maxlen=2000)
-        self._step_us: deque[float] = deque(maxlen=2000)
-        self._jitter_us: deque[float] = deque(maxlen=2000)
-        self._p2c_us: deque[float] = deque(maxlen=2000)
+        self._latency_us = Window(2000)
+        self._step_us = Window(2000)
+        self._jitter_us = Window(2000)
+        self._p2c_us = Window(2000)
         self.parent_sync = True
         self.client = False  # a Zenoh client: its only way to the fleet is a router
         self._no_router = False
@@ -151,7 +178,7 @@ class AgentNode:
             return  # a replayed or reordered pose: neither used nor counted in the latency
         # one-way latency: both stamps are this host's CLOCK_MONOTONIC, so only meaningful when
         # parent and follower share a machine (the loopback fleet); staleness never uses it
-        self._latency_us.append((now_ns - pose.stamp_ns) / 1e3)
+        self._latency_us.add((now_ns - pose.stamp_ns) / 1e3)
         self._parent_evt.set()
         if self.lockstep:
             with self._tick_cv:
@@ -191,10 +218,10 @@ class AgentNode:
         rep = c.last
         slot = None if c.slot is None else m.Slot(rho_m=c.slot.rho_m, psi_rad=c.slot.psi_rad, beta_rad=c.slot.beta_rad)
         x, y, th = self.base.pose()
-        p50, p99 = _pct(self._latency_us)
-        s50, s99 = _pct(self._step_us)
-        _, j99 = _pct(self._jitter_us)
-        c50, c99 = _pct(self._p2c_us)
+        p50, p99 = self._latency_us.pct()
+        s50, s99 = self._step_us.pct()
+        _, j99 = self._jitter_us.pct()
+        c50, c99 = self._p2c_us.pct()
         return m.Status(
             robot_id=self.rid,
             mode=rep.mode if rep.mode in ("idle", "leader", "follower", "stopping", "stopped", "estop") else "idle",
@@ -283,11 +310,11 @@ class AgentNode:
         if latched is not None and self.core.base_fault is None:
             self.base.rearm()  # an operator's Resume cleared a latched base fault
         t1 = time.monotonic_ns()
-        self._step_us.append((t1 - t0) / 1e3)
+        self._step_us.add((t1 - t0) / 1e3)
         if rep.mode == "follower" and not self.lockstep:
             ppose, _ = self.core.parent_pose()
             if ppose is not None:  # the parent's publication -> this command (the same host's clock)
-                self._p2c_us.append((t1 - ppose.stamp_ns) / 1e3)
+                self._p2c_us.add((t1 - ppose.stamp_ns) / 1e3)
         self._follow_parent()  # a command applied in this step may have changed the parent
         self.base.command(rep.v_mps, rep.omega_radps)
         self.base.advance(self.core.cfg.period_s)
@@ -325,38 +352,42 @@ class AgentNode:
 
     # ------------------------------------------------------------------ loops
     def run_realtime(self, max_s: float, clock: Callable[[], float] = time.monotonic) -> None:
-        """Drift-free periods (deadline += T; a late period is counted and the schedule moves on,
+        """Drift-free periods (due += T; a late period is counted and the schedule moves on,
         never bursting to catch up). A follower with parent sync on instead starts each period
         when its parent's new pose has arrived (the wake-up comes from the subscriber callback;
         the solve stays on this thread), so the pose it uses is fresh; with no pose by 1.5 T it
-        runs anyway, and the staleness check takes over."""
+        runs anyway, and the staleness check takes over.
+
+        Each period has a due time: the schedule's tick, or for a synced follower the arrival of
+        the parent's pose (stamped in the callback, on this host's clock). Jitter is how late the
+        period starts after it was due; a missed deadline is a period whose command is not out
+        within T of its due time."""
         T = self.core.cfg.period_s
         start = clock()
-        deadline = start
+        due = start
         while not self._stop.is_set():
-            now = clock()
-            self._jitter_us.append(max(0.0, (now - deadline) * 1e6))  # lateness of this period's start
-            began = now
-            self.period(now)
+            began = clock()
+            self._jitter_us.add(max(0.0, (began - due) * 1e6))
+            self.period(began)
+            if clock() - due > T:
+                self.overruns += 1
             if self.parent_sync and self.core.role == "follower":
-                deadline = self._wait_parent_or(began, T, clock)
+                due = self._wait_parent_or(began, T, clock)
             else:
-                deadline += T
-                late = clock() - deadline
-                if late > 0:
-                    self.overruns += 1
-                    deadline = clock()
+                due += T
+                late = clock() - due
+                if late > 0:  # the next period is already due: start it now, and keep the grid from here
+                    due = clock()
                 else:
-                    self._stop.wait(-late)  # sleeps until the deadline; a stop wakes it
+                    self._stop.wait(-late)  # sleeps until the due time; a stop wakes it
             if max_s and clock() - start >= max_s:
                 break
 
     def _wait_parent_or(self, began: float, T: float, clock: Callable[[], float]) -> float:
         """Wait for the parent's next pose, at least T/2 and at most 1.5 T after this period
-        began; returns the time the next period is due (now, when the pose came)."""
+        began; returns the next period's due time: the pose's arrival, or 1.5 T after this
+        period began when none came."""
         earliest, latest = began + 0.5 * T, began + 1.5 * T
-        if clock() - began > T:
-            self.overruns += 1
         while not self._stop.is_set():
             now = clock()
             if now >= latest:
@@ -364,7 +395,7 @@ class AgentNode:
             self._parent_evt.clear()
             _, arrival = self.core.parent_pose()
             if arrival >= earliest and arrival > began:
-                return max(now, arrival)
+                return arrival
             self._parent_evt.wait(latest - now)
         return clock()
 
@@ -498,6 +529,10 @@ def main(argv: list[str]) -> int:
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: node.stop())
     print(f"{PROG}: {args.id} in fleet {args.fleet} ({args.clock}) ready", file=sys.stderr, flush=True)
+    # the startup's objects (numpy, osqp, zenoh, msgspec and our modules, ~45,000) leave the
+    # collector: a full collection over them took ~15 ms here, a third of a period
+    gc.collect()
+    gc.freeze()
     try:
         if args.clock == "lockstep":
             node.run_lockstep(args.max_seconds)
