@@ -48,6 +48,89 @@ def rss_mb(pid: int) -> float | None:
     return None
 
 
+def cpu_split() -> dict[str, int]:
+    """The machine's CPU time so far, in clock ticks, from the first line of /proc/stat."""
+    names = ("user", "nice", "system", "idle", "iowait", "irq", "softirq", "steal")
+    try:
+        first = Path("/proc/stat").read_text().splitlines()[0].split()
+    except OSError:
+        return {}
+    return dict(zip(names, (int(v) for v in first[1:9]), strict=False))
+
+
+def cpu_share(a: dict[str, int], b: dict[str, int]) -> dict[str, float]:
+    """Percent of the machine between two cpu_split() readings: busy (user, nice, system, irq,
+    softirq), steal (taken by the hypervisor) and idle (with iowait)."""
+    if not a or not b:
+        return {}
+    d = {k: b[k] - a[k] for k in a if k in b}
+    total = sum(d.values()) or 1
+    busy = sum(d.get(k, 0) for k in ("user", "nice", "system", "irq", "softirq"))
+    return {"busy_pct": 100.0 * busy / total, "steal_pct": 100.0 * d.get("steal", 0) / total,
+            "idle_pct": 100.0 * (d.get("idle", 0) + d.get("iowait", 0)) / total}
+
+
+def proc_cpu_s(pid: int) -> float | None:
+    """A process's CPU time so far (user + system, all its threads), from /proc/<pid>/stat."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+_ECHO = """
+import socket, sys, time
+s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+s.bind(("127.0.0.1", 0))
+print(s.getsockname()[1], flush=True)
+while True:
+    d, a = s.recvfrom(64)
+    if d == b"end":
+        break
+    s.sendto(str(time.monotonic_ns() - int(d)).encode(), a)
+"""
+
+
+def wake_floor(gaps_s: tuple[float, ...] = (0.0, 0.05), n: int = 300) -> dict[str, dict]:
+    """One-way latency of a bare UDP datagram between two processes on 127.0.0.1, sent back to
+    back and with the control period between sends: what the machine itself charges for one
+    hop to a sleeping process, with no Zenoh and no Python work in between."""
+    import subprocess
+    import socket
+    import sys
+
+    child = subprocess.Popen([sys.executable, "-c", _ECHO], stdout=subprocess.PIPE, text=True)
+    out: dict[str, dict] = {}
+    try:
+        port = int(child.stdout.readline())  # type: ignore[union-attr]
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.settimeout(2.0)
+        try:
+            for gap in gaps_s:
+                xs = []
+                for _ in range(n):
+                    if gap:
+                        time.sleep(gap)  # the gap is what is measured, not synchronisation
+                    s.sendto(str(time.monotonic_ns()).encode(), ("127.0.0.1", port))
+                    xs.append(int(s.recv(64)) / 1e3)
+                a = np.asarray(xs[10:])
+                out[f"gap_{gap * 1e3:g}ms"] = {"p50": float(np.median(a)), "p99": float(np.percentile(a, 99)), "n": int(a.size)}
+            s.sendto(b"end", ("127.0.0.1", port))
+        finally:
+            s.close()
+    except (OSError, ValueError) as err:
+        raise TcrError(f"wake floor: the echo process failed: {err}") from err
+    finally:
+        try:
+            child.wait(timeout=5.0)
+        except subprocess.TimeoutExpired:
+            child.kill()
+            child.wait()
+        child.stdout.close()  # type: ignore[union-attr]
+    return out
+
+
 def latency_main(argv: list[str]) -> int:
     p = Parser(prog="tcr bench latency", description="Parent pose -> follower command on loopback.")
     p.add_argument("--seconds", type=float, default=20.0)
@@ -66,17 +149,23 @@ def latency_main(argv: list[str]) -> int:
                 logs.mkdir(parents=True, exist_ok=True)
                 results[run] = _latency_run(args.seconds, out, logs, run, certs if run == "tls" else None)
             rtt = _round_trips(certs, max(400, args.pings)) if args.tls else {}
+        floor = wake_floor()
     except TcrError as err:
         return error("tcr bench latency", str(err))
+    floor_rows = [[f"bare UDP datagram, one way, {k.removeprefix('gap_')} between sends", v["p50"], v["p99"]] for k, v in floor.items()]
     if not args.tls:
         res = results["tcp"]
-        rows = [[k, v["p50"], v["p99"]] for k, v in res.items() if isinstance(v, dict)]
+        rows = [[k, v["p50"], v["p99"]] for k, v in res.items() if isinstance(v, dict) and "p50" in v]
         print(table(["part", "p50_us", "p99_us"], rows))
         print(f"parent pose publication -> follower command: p99 {res['pose_to_command_us']['p99']:.0f} us (target <= 2000)")
+        if res.get("cpu"):
+            print(f"machine during the window: busy {res['cpu']['busy_pct']:.0f} %, steal {res['cpu']['steal_pct']:.1f} %")
+        print("\nthe machine's own floor (no Zenoh, no Python work between; measured after the run):")
+        print(table(["hop", "p50_us", "p99_us"], floor_rows))
         if args.json:
-            write_json(args.json, res)
+            write_json(args.json, res | {"wake_floor_us": floor})
         return 0
-    parts = [k for k, v in results["tcp"].items() if isinstance(v, dict)]
+    parts = [k for k, v in results["tcp"].items() if isinstance(v, dict) and "p50" in v]
     ratio = {base: {part: {q: _ratio(results["tls"][part][q], results[base][part][q]) for q in ("p50", "p99")} for part in parts}
              for base in ("tcp", "tcp-client")}
     rows = [[part] + [results[r][part][q] for r in runs for q in ("p50", "p99")]
@@ -91,8 +180,11 @@ def latency_main(argv: list[str]) -> int:
     print(f"\nround trip robot -> router -> robot -> router -> robot, {rtt['tcp']['n']} pings each, TCP and mTLS blocks alternating:")
     print(table(["link", "p50_us", "p99_us"], [[k, rtt[k]["p50"], rtt[k]["p99"]] for k in ("tcp", "tls")]
                 + [["tls/tcp", rtt["ratio"]["p50"], rtt["ratio"]["p99"]]]))
+    print("\nthe machine's own floor (no Zenoh, no Python work between):")
+    print(table(["hop", "p50_us", "p99_us"], floor_rows))
     if args.json:
-        write_json(args.json, {"seconds": args.seconds, "runs": results, "ratio_tls_over": ratio, "round_trip_us": rtt, "target_ratio": 1.5})
+        write_json(args.json, {"seconds": args.seconds, "runs": results, "ratio_tls_over": ratio, "round_trip_us": rtt,
+                               "target_ratio": 1.5, "wake_floor_us": floor})
     return 0
 
 
@@ -193,7 +285,9 @@ def _latency_run(seconds: float, out: Path, logs: Path, run: str, certs: str | N
         rep = ask(session, name, "place", m.PlaceRequest(scenario_toml=text), 15.0)
         if not rep.ok:
             raise TcrError(rep.message)
+        c0 = cpu_split()
         time.sleep(seconds)  # a benchmark's measurement window, not synchronisation
+        cpu = cpu_share(c0, cpu_split())
         st = ask(session, name, "status", m.StatusRequest(), 5.0).data["robots"]["tcr-2"]
         return {
             "seconds": seconds,
@@ -201,6 +295,7 @@ def _latency_run(seconds: float, out: Path, logs: Path, run: str, certs: str | N
             "transport_us": {"p50": st["latency_p50_us"], "p99": st["latency_p99_us"]},
             "follower_step_us": {"p50": st["step_p50_us"], "p99": st["step_p99_us"]},
             "target_p99_us": 2000.0,
+            "cpu": cpu,
         }
     finally:
         if session is not None:
@@ -229,27 +324,60 @@ def fleet_main(argv: list[str]) -> int:
     p = Parser(prog="tcr bench fleet", description="N agent processes in real time on this machine.")
     p.add_argument("--agents", type=int, default=10)
     p.add_argument("--seconds", type=float, default=60.0)
-    p.add_argument("--no-parent-sync", action="store_true",
-                   help="followers on fixed schedules instead of starting each period on the leader's pose")
+    p.add_argument("--schedule", choices=("own", "sync", "both"), default="both",
+                   help="own: every agent on its own drift-free 20 Hz schedule (--no-parent-sync); sync: followers start each "
+                        "period on the leader's pose (the agent's default); both (default): one after the other, side by side")
     p.add_argument("--json", metavar="OUT")
     args = p.parse_args(argv)
     if args.agents < 2:
         return error("tcr bench fleet", "--agents must be >= 2")
-    out = Path(f"runs/bench-fleet-{args.agents}-{time.strftime('%Y%m%d-%H%M%S')}")
+    if args.seconds <= 0:
+        return error("tcr bench fleet", "--seconds must be > 0")
+    modes = ("own", "sync") if args.schedule == "both" else (args.schedule,)
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    runs: dict[str, dict] = {}
+    try:
+        for mode in modes:
+            runs[mode] = _fleet_run(args.agents, args.seconds, mode == "sync", Path(f"runs/bench-fleet-{args.agents}-{stamp}/{mode}"))
+    except TcrError as err:
+        return error("tcr bench fleet", str(err))
+    t = FLEET_TARGETS
+    print(table(["schedule", "agents", "periods", "missed", "missed %", "jitter p99 worst agent (us)", "median agent (us)",
+                 "RSS median / max (MB)", "machine busy / steal %"],
+                [[mode, r["agents"], r["periods"], r["missed_deadlines"], r["missed_pct"], r["jitter_p99_us_worst_agent"],
+                  r["jitter_p99_us_median_agent"],
+                  f"{r['rss_mb']['median']:.0f} / {r['rss_mb']['max']:.0f}" if r["rss_mb"]["max"] is not None else "-",
+                  f"{r['machine'].get('busy_pct', 0):.0f} / {r['machine'].get('steal_pct', 0):.1f}"] for mode, r in runs.items()]))
+    for mode, r in runs.items():
+        cp = r["core_pct"]
+        ok = r["missed_pct"] <= t["missed_pct"] and (r["jitter_p99_us_worst_agent"] or math.inf) <= t["jitter_p99_us"]
+        print(f"{mode}: {'holds' if ok else 'MISSES'} the targets (missed <= {t['missed_pct']} %, jitter p99 <= {t['jitter_p99_us']:.0f} us,"
+              f" RSS <= {t['rss_mb']:.0f} MB); CPU in percent of one core: agents {cp['agents_total']:.0f}"
+              f" (median agent {cp['agent_median'] or 0:.2f}), router {cp['router'] or 0:.1f}, supervisor {cp['supervisor'] or 0:.1f}")
+    if args.json:
+        write_json(args.json, runs if len(runs) > 1 else next(iter(runs.values())))
+    return 0
+
+
+FLEET_TARGETS = {"missed_pct": 0.1, "jitter_p99_us": 5000.0, "rss_mb": 80.0}
+
+
+def _fleet_run(n: int, seconds: float, parent_sync: bool, out: Path) -> dict:
+    """One fleet of n agents (a router, a supervisor) for seconds in real time."""
     (out / "logs").mkdir(parents=True, exist_ok=True)
     sc_path = out / "fleet.toml"
-    sc_path.write_text(star_scenario(args.agents))
+    sc_path.write_text(star_scenario(n))
     port = free_tcp_port()
-    endpoint, name = f"tcp/127.0.0.1:{port}", f"benchf-{os.getpid()}"
+    endpoint, name = f"tcp/127.0.0.1:{port}", f"benchf-{os.getpid()}-{'sync' if parent_sync else 'own'}"
     procs = Fleet(out / "logs")
     session = None
-    ids = [f"r{i}" for i in range(args.agents)]
+    ids = [f"r{i}" for i in range(n)]
     try:
         procs.start("router", "router", "--listen", endpoint)
         wait_port(port, 10.0)
         procs.start("supervisor", "supervisor", "--fleet", name, "--connect", endpoint, "--mode", "client", "--report-dir", str(out / "as-placed"))
         for rid in ids:
-            extra = ["--no-parent-sync"] if args.no_parent_sync else []
+            extra = [] if parent_sync else ["--no-parent-sync"]
             procs.start(rid, "agent", "--id", rid, "--fleet", name, "--scenario", str(sc_path), "--connect", endpoint, "--mode", "client", *extra)
         session = loopback_session(endpoint)
         wait_alive(session, name, set(ids), 120.0, procs)
@@ -258,12 +386,14 @@ def fleet_main(argv: list[str]) -> int:
             raise TcrError(rep.message)
         t0 = time.monotonic()
         first = ask(session, name, "status", m.StatusRequest(), 10.0).data["robots"]
-        time.sleep(args.seconds)  # the measurement window
+        c0, p0 = cpu_split(), {k: proc_cpu_s(p.pid) for k, p in procs.procs.items()}
+        time.sleep(seconds)  # the measurement window
+        c1, p1 = cpu_split(), {k: proc_cpu_s(p.pid) for k, p in procs.procs.items()}
         last = ask(session, name, "status", m.StatusRequest(), 10.0).data["robots"]
         wall = time.monotonic() - t0
         rss = [v for rid in ids if (v := rss_mb(procs.procs[rid].pid)) is not None]
-    except TcrError as err:
-        return error("tcr bench fleet", str(err))
+        window = max(1e-9, wall)
+        share = {k: 100.0 * (p1[k] - p0[k]) / window for k in p0 if p0[k] is not None and p1.get(k) is not None}
     finally:
         if session is not None:
             session.close()
@@ -272,15 +402,14 @@ def fleet_main(argv: list[str]) -> int:
     missed = sum(last[r]["overruns"] - first.get(r, {}).get("overruns", 0) for r in ids if r in last)
     jit = [last[r]["jitter_p99_us"] for r in ids if r in last and last[r].get("jitter_p99_us") is not None]
     res = {
-        "agents": args.agents, "parent_sync": not args.no_parent_sync, "seconds": wall, "periods": periods, "missed_deadlines": missed,
+        "agents": n, "parent_sync": parent_sync, "seconds": wall, "periods": periods, "missed_deadlines": missed,
         "missed_pct": 100.0 * missed / max(1, periods), "jitter_p99_us_worst_agent": max(jit) if jit else None,
         "jitter_p99_us_median_agent": float(np.median(jit)) if jit else None,
         "rss_mb": {"median": float(np.median(rss)) if rss else None, "max": max(rss) if rss else None},
-        "reporting": len(last), "targets": {"missed_pct": 0.1, "jitter_p99_us": 5000.0, "rss_mb": 80.0},
+        "reporting": len(last), "targets": FLEET_TARGETS,
+        "machine": cpu_share(c0, c1),
+        "core_pct": {"agents_total": sum(v for k, v in share.items() if k in ids),
+                     "agent_median": float(np.median([share[k] for k in ids if k in share])) if share else None,
+                     "router": share.get("router"), "supervisor": share.get("supervisor")},
     }
-    print(table(["agents", "periods", "missed", "missed %", "jitter p99 worst (us)", "RSS median / max (MB)"],
-                [[args.agents, periods, missed, res["missed_pct"], res["jitter_p99_us_worst_agent"],
-                  f"{res['rss_mb']['median']:.0f} / {res['rss_mb']['max']:.0f}" if rss else "-"]]))
-    if args.json:
-        write_json(args.json, res)
-    return 0
+    return res

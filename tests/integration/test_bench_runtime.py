@@ -1,0 +1,46 @@
+"""The runtime benchmarks run end to end (tiny sizes: what they measure is printed, not asserted)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from agents.bench_fleet import cpu_share, cpu_split, wake_floor
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
+
+
+def test_fleet_bench_reports_both_schedules(tmp_path: Path) -> None:
+    out = tmp_path / "fleet.json"
+    r = subprocess.run(
+        [sys.executable, "-m", "agents.cli", "bench", "fleet", "--agents", "3", "--seconds", "2", "--json", str(out)],
+        cwd=tmp_path, capture_output=True, text=True, timeout=200, env=os.environ | {"PYTHONPATH": str(Path(__file__).resolve().parents[2])},
+    )
+    assert r.returncode == 0, r.stderr
+    res = json.loads(out.read_text())
+    assert set(res) == {"own", "sync"}
+    for mode, run in res.items():
+        assert run["parent_sync"] is (mode == "sync")
+        assert run["reporting"] == 3 and run["periods"] > 3 * 2 * 20 * 0.5  # every agent ran its periods
+        assert run["jitter_p99_us_worst_agent"] is not None and run["rss_mb"]["max"] > 0
+        assert run["core_pct"]["agents_total"] > 0 and run["core_pct"]["router"] is not None
+    assert "own:" in r.stdout and "sync:" in r.stdout
+
+
+def test_wake_floor_measures_both_gaps() -> None:
+    res = wake_floor((0.0, 0.01), n=30)
+    assert set(res) == {"gap_0ms", "gap_10ms"}
+    for v in res.values():
+        assert v["n"] == 20 and 0 < v["p50"] <= v["p99"]
+
+
+def test_cpu_share_adds_up() -> None:
+    a = cpu_split()
+    b = {k: v + d for (k, v), d in zip(a.items(), (10, 0, 10, 70, 0, 0, 0, 10), strict=True)}
+    s = cpu_share(a, b)
+    assert s == {"busy_pct": 20.0, "steal_pct": 10.0, "idle_pct": 70.0}
