@@ -66,6 +66,19 @@ def write_json(path: str | os.PathLike[str], data: Any) -> Path:
     return write_text_atomic(out, json.dumps(data, indent=2) + "\n")
 
 
+def json_written(path: str | os.PathLike[str], data: Any) -> list[Path]:
+    """write_json, as the list of files it wrote (none when the path is '-', stdout)."""
+    out = write_json(path, data)
+    return [] if str(out) == "-" else [out]
+
+
+def report_written(paths: list[Path]) -> int:
+    """Name each file a command wrote, on stderr (stdout may carry its JSON); exit status 0."""
+    for p in paths:
+        print(f"wrote {p}", file=sys.stderr)
+    return 0
+
+
 def write_text_atomic(path: str | os.PathLike[str], text: str) -> Path:
     """Write a text file atomically: a temp file beside it, then a rename."""
     out = Path(path)

@@ -12,13 +12,12 @@ from __future__ import annotations
 import argparse
 import html
 import os
-import sys
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from agents.console import Parser, error, table, write_json
+from agents.console import Parser, error, json_written, report_written, table
 from fleet.errors import TcrError
 from fleet.standards import M_PER_FT
 from fleet.workzone import Layout, layout_scenarios, load_zone, plan_zone, scenario_toml
@@ -58,14 +57,10 @@ def main(argv: list[str]) -> int:
             for sc in scenarios:
                 written.append(_write_text(folder / f"{sc.name}.toml", scenario_toml(sc)))
         if args.json:
-            write_json(args.json, layout.to_dict())
-            if args.json != "-":
-                written.append(Path(args.json))
+            written += json_written(args.json, layout.to_dict())
     except (TcrError, OSError) as err:
         return error(PROG, str(err))
-    for w in written:
-        print(f"wrote {w}", file=sys.stderr)
-    return 0
+    return report_written(written)
 
 
 # --- the table ----------------------------------------------------------------------------------

@@ -29,7 +29,6 @@ from __future__ import annotations
 import argparse
 import csv
 import math
-import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,7 +36,7 @@ from pathlib import Path
 import msgspec
 import numpy as np
 
-from agents.console import Parser, error
+from agents.console import Parser, error, report_written
 from agents.export import FOLLOWER_COLUMNS, LEADER_COLUMNS
 from agents.recording import Recording, read_recording
 from fleet.errors import TcrError
@@ -81,9 +80,7 @@ def main(argv: list[str]) -> int:
         written = write_plots(res, Path(args.out))
     except (TcrError, OSError) as err:
         return error(PROG, str(err))
-    for w in written:
-        print(f"wrote {w}", file=sys.stderr)
-    return 0
+    return report_written(written)
 
 
 # ------------------------------------------------------------------------------ from a recording

@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
-from agents.console import Parser, Progress, error, table, write_json
+from agents.console import Parser, Progress, error, json_written, report_written, table
 from fleet.errors import TcrError
 from fleet.metrics import summary
 from fleet.scenario import load_scenario, shipped_scenarios
@@ -54,14 +53,10 @@ def main(argv: list[str]) -> int:
 
             written += write_plots(res, Path(args.plot))
         if args.json:
-            write_json(args.json, out)
-            if args.json != "-":
-                written.append(Path(args.json))
+            written += json_written(args.json, out)
     except (TcrError, OSError) as err:
         return error(PROG, str(err))
-    for w in written:
-        print(f"wrote {w}", file=sys.stderr)
-    return 0
+    return report_written(written)
 
 
 def render(out: dict) -> str:
