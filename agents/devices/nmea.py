@@ -391,12 +391,17 @@ def _vtg(msg: object, f: list[str], talker: str) -> NmeaVelocity:
     return NmeaVelocity(talker=talker, sentence="VTG", speed_mps=speed, course_true_deg=course, mode=mode)
 
 
-def _hdt(msg: object, f: list[str], talker: str) -> NmeaHeading:
-    if f[1] == "":
-        raise _Bad("not_valid", "HDT heading is empty")
-    hdg = _num(msg, "headingT", f[1], "HDT heading", 0.0, 360.0, True)
+def _true_heading(msg: object, attr: str, field: str, sentence: str, talker: str) -> NmeaHeading:
+    """The true heading of an HDT or THS sentence (field 1), required and within 0..360."""
+    if field == "":
+        raise _Bad("not_valid", f"{sentence} heading is empty")
+    hdg = _num(msg, attr, field, f"{sentence} heading", 0.0, 360.0, True)
     assert hdg is not None
-    return NmeaHeading(talker=talker, sentence="HDT", true_deg=hdg)
+    return NmeaHeading(talker=talker, sentence=sentence, true_deg=hdg)
+
+
+def _hdt(msg: object, f: list[str], talker: str) -> NmeaHeading:
+    return _true_heading(msg, "headingT", f[1], "HDT", talker)
 
 
 def _ths(msg: object, f: list[str], talker: str) -> NmeaHeading:
@@ -404,11 +409,7 @@ def _ths(msg: object, f: list[str], talker: str) -> NmeaHeading:
     if mode != "A":
         names = {"E": "estimated", "M": "manual", "S": "simulator", "V": "not valid"}
         raise _Bad("not_valid", f"THS mode {mode!r} ({names.get(mode, 'unknown')}), only A is used")
-    if f[1] == "":
-        raise _Bad("not_valid", "THS heading is empty")
-    hdg = _num(msg, "headt", f[1], "THS heading", 0.0, 360.0, True)
-    assert hdg is not None
-    return NmeaHeading(talker=talker, sentence="THS", true_deg=hdg)
+    return _true_heading(msg, "headt", f[1], "THS", talker)
 
 
 def _gst(msg: object, f: list[str], talker: str) -> NmeaAccuracy:
