@@ -75,10 +75,6 @@ class Window:
     def __len__(self) -> int:
         return self._a.size if self._full else self._i
 
-    def values(self) -> np.ndarray:
-        """The samples, oldest first."""
-        return np.roll(self._a, -self._i) if self._full else self._a[: self._i].copy()
-
     def pct(self) -> tuple[float | None, float | None]:
         """(median, p99) of the samples, clamped at 0; (None, None) without any. The median of
         an even count is the mean of the middle two; p99 is the sample at rank int(0.99 n)."""

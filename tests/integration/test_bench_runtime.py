@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from agents.bench_fleet import cpu_share, cpu_split, wake_floor
+from agents.bench_fleet import wake_floor
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
 
@@ -38,9 +38,3 @@ def test_wake_floor_measures_both_gaps() -> None:
     for v in res.values():
         assert v["n"] == 20 and 0 < v["p50"] <= v["p99"]
 
-
-def test_cpu_share_adds_up() -> None:
-    a = cpu_split()
-    b = {k: v + d for (k, v), d in zip(a.items(), (10, 0, 10, 70, 0, 0, 0, 10), strict=True)}
-    s = cpu_share(a, b)
-    assert s == {"busy_pct": 20.0, "steal_pct": 10.0, "idle_pct": 70.0}

@@ -27,8 +27,14 @@ def test_matches_sorting_the_newest_samples(count: int) -> None:
         w.add(x)
     newest = xs[-(2000 if count > 100 else 10):]
     assert len(w) == len(newest)
-    assert w.values().tolist() == newest  # oldest first, across the wrap
     assert w.pct() == pytest.approx(_ref(newest), abs=0.0)
+
+
+def test_the_oldest_samples_leave() -> None:
+    w = Window(4)
+    for x in (1000.0, 1000.0, 1000.0, 1.0, 2.0, 3.0, 4.0):  # the 1000s are overwritten by the wrap
+        w.add(x)
+    assert len(w) == 4 and w.pct() == (2.5, 4.0)
 
 
 def test_negative_samples_clamp_to_zero() -> None:
