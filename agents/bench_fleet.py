@@ -20,6 +20,9 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import socket
+import subprocess
+import sys
 import tempfile
 import threading
 import time
@@ -96,10 +99,6 @@ def wake_floor(gaps_s: tuple[float, ...] = (0.0, 0.05), n: int = 300) -> dict[st
     """One-way latency of a bare UDP datagram between two processes on 127.0.0.1, sent back to
     back and with the control period between sends: what the machine itself charges for one
     hop to a sleeping process, with no Zenoh and no Python work in between."""
-    import subprocess
-    import socket
-    import sys
-
     child = subprocess.Popen([sys.executable, "-c", _ECHO], stdout=subprocess.PIPE, text=True)
     out: dict[str, dict] = {}
     try:
