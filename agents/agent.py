@@ -10,6 +10,7 @@ busy spin) or once per tick in lock-step simulation.
 from __future__ import annotations
 
 import argparse
+import collections
 import gc
 import math
 import queue
@@ -37,6 +38,7 @@ from protocols import messages as m
 from protocols.errors import ProtocolError
 
 PROG = "tcr agent"
+PARENT_TICKS_KEPT = 2 * m.MAX_LOCKSTEP_WINDOW  # lock-step poses kept by tick (own and the parent's)
 STATUS_EVERY_S = 0.25  # wall-clock time between status publications (4 Hz, also in lock-step)
 
 
@@ -144,6 +146,10 @@ class AgentNode:
             self._subs.append(session.declare_subscriber(keys.clock_key(fleet), self._on_tick))
         self._queryable = session.declare_queryable(keys.status_key(fleet, rid), self._on_status_query)
         self._last_pose: bytes | None = None
+        # lock-step: this robot's recent poses by tick (its pose queryable answers ?tick=K), and
+        # the parent's poses by tick (a parent may be a few ticks ahead; a period uses its own)
+        self._recent: collections.OrderedDict[int, bytes] = collections.OrderedDict()
+        self._parent_ticks: dict[int, m.Pose] = {}
         self._pose_queryable = session.declare_queryable(keys.pose_key(fleet, rid), self._on_pose_query)
         self._token = session.liveliness().declare_token(keys.alive_key(fleet, rid))
         # the separation guard: every other robot's newest position, by arrival on this host
@@ -169,16 +175,26 @@ class AgentNode:
         if pose is None:
             return
         now_ns = time.monotonic_ns()
-        arrival = pose.tick * self.core.cfg.period_s if self.lockstep else now_ns / 1e9
-        if not self.core.on_parent_pose(pose, arrival):
+        if self.lockstep:  # kept by tick; the period of that tick hands it to the core
+            if pose.robot_id != self.core.parent_id or pose.tick < 0:
+                return
+            with self._tick_cv:
+                self._keep_parent_tick(pose)
+                self._tick_cv.notify_all()
+        elif not self.core.on_parent_pose(pose, now_ns / 1e9):
             return  # a replayed or reordered pose: neither used nor counted in the latency
         # one-way latency: both stamps are this host's CLOCK_MONOTONIC, so only meaningful when
         # parent and follower share a machine (the loopback fleet); staleness never uses it
         self._latency_us.add((now_ns - pose.stamp_ns) / 1e3)
         self._parent_evt.set()
-        if self.lockstep:
-            with self._tick_cv:
-                self._tick_cv.notify_all()
+
+    def _keep_parent_tick(self, pose: m.Pose) -> None:
+        """(Under _tick_cv.) Bounded: a parent runs at most the clock's window ahead, so more
+        than PARENT_TICKS_KEPT poses means ones nobody will ask for; the oldest go."""
+        self._parent_ticks[pose.tick] = pose
+        if len(self._parent_ticks) > PARENT_TICKS_KEPT:
+            for k in sorted(self._parent_ticks)[: len(self._parent_ticks) - PARENT_TICKS_KEPT]:
+                del self._parent_ticks[k]
 
     def _on_other(self, sample: zenoh.Sample) -> None:
         p = self._others_dec.try_decode(sample.payload.to_bytes())
@@ -204,7 +220,11 @@ class AgentNode:
         query.reply(keys.status_key(self.fleet, self.rid), codec.encode(self.status()))
 
     def _on_pose_query(self, query: zenoh.Query) -> None:
+        """The newest pose, or with ?tick=K (lock-step) the pose of tick K while it is recent."""
         last = self._last_pose
+        want = query.parameters.get("tick")
+        if want is not None and want.lstrip("-").isdigit():
+            last = self._recent.get(int(want), last)
         if last is not None:
             query.reply(keys.pose_key(self.fleet, self.rid), last)
 
@@ -295,6 +315,10 @@ class AgentNode:
             )
         )
         self._pub_pose.put(self._last_pose)
+        if tick >= 0:
+            self._recent[tick] = self._last_pose
+            if len(self._recent) > PARENT_TICKS_KEPT:
+                self._recent.popitem(last=False)
         self.core.apply_pending()
         self._follow_parent()
         if self.lockstep and self.core.role == "follower":
@@ -325,26 +349,48 @@ class AgentNode:
         return rep
 
     def _wait_parent_tick(self, tick: int, timeout_s: float = 5.0) -> None:
-        """Lock-step: the parent's pose of this tick, from the subscription or, when a sample was
-        missed (a subscription only hears what is published after it is known), by asking the
-        parent's pose queryable."""
+        """Lock-step: hand the core its parent's pose of this tick, from the subscription or,
+        when a sample was missed (a subscription only hears what is published after it is
+        known), by asking the parent's pose queryable for that tick: at once when a later tick
+        is here already, else after 0.2 s. When the parent has no pose of this tick either (it
+        skipped it, e.g. it restarted), the earliest later one is used."""
         deadline = time.monotonic() + timeout_s
         ask_at = time.monotonic() + 0.2
         while not self._stop.is_set():
+            pid = self.core.parent_id
             with self._tick_cv:
-                p, _ = self.core.parent_pose()
-                if p is not None and p.tick >= tick:
+                if self._take_parent_tick(pid, tick, exact=True):
                     return
-                self._tick_cv.wait(0.02)
+                later = any(k > tick for k in self._parent_ticks)
+                if not later:
+                    self._tick_cv.wait(0.02)
             now = time.monotonic()
             if now >= deadline:
                 self.core.faults.add("parent_tick_timeout")
                 return
-            if now >= ask_at and self.core.parent_id is not None:
+            if pid is not None and (later or now >= ask_at):
                 ask_at = now + 0.2
-                for r in self.s.get(keys.pose_key(self.fleet, self.core.parent_id), timeout=0.5):
+                for r in self.s.get(zenoh.Selector(keys.pose_key(self.fleet, pid), {"tick": str(tick)}), timeout=0.5):
                     if r.ok is not None and (q := self._pose_dec.try_decode(r.ok.payload.to_bytes())) is not None:
-                        self.core.on_parent_pose(q, q.tick * self.core.cfg.period_s)
+                        if q.robot_id == pid and q.tick >= 0:
+                            with self._tick_cv:
+                                self._keep_parent_tick(q)
+                with self._tick_cv:
+                    if self._take_parent_tick(pid, tick, exact=not later):
+                        return
+
+    def _take_parent_tick(self, pid: str | None, tick: int, exact: bool) -> bool:
+        """(Under _tick_cv.) Give the core the parent's pose of `tick` (or, not exact, the
+        earliest later one) and forget it and every older one; False when there is none."""
+        have = [k for k, p in self._parent_ticks.items() if p.robot_id == pid and (k == tick or (not exact and k > tick))]
+        if not have:
+            return False
+        k = min(have)
+        pose = self._parent_ticks[k]
+        for j in [j for j, p in self._parent_ticks.items() if j <= k or p.robot_id != pid]:
+            del self._parent_ticks[j]
+        self.core.on_parent_pose(pose, k * self.core.cfg.period_s)
+        return True
 
     # ------------------------------------------------------------------ loops
     def run_realtime(self, max_s: float, clock: Callable[[], float] = time.monotonic) -> None:
@@ -396,6 +442,9 @@ class AgentNode:
         return clock()
 
     def run_lockstep(self, max_s: float) -> None:
+        """A tick K means: step every tick up to K (one that has never stepped starts at K),
+        reporting each; a tick already stepped is reported again (the clock re-sends it when a
+        report may have been lost)."""
         T = self.core.cfg.period_s
         start = time.monotonic()
         last = -1
@@ -408,10 +457,15 @@ class AgentNode:
                 if max_s and time.monotonic() - start >= max_s:
                     break
                 continue
-            if tick > last:  # a repeated tick (the clock re-sends when a report was lost) is not a step
-                self.period(tick * T, tick)
-                last = tick
-            self._pub_done.put(codec.encode(m.StepDone(robot_id=self.rid, tick=last)))
+            if tick <= last:
+                self._pub_done.put(codec.encode(m.StepDone(robot_id=self.rid, tick=last)))
+                continue
+            for k in range(tick if last < 0 else last + 1, tick + 1):
+                if self._stop.is_set():
+                    break
+                self.period(k * T, k)
+                last = k
+                self._pub_done.put(codec.encode(m.StepDone(robot_id=self.rid, tick=k)))
 
     def stop(self) -> None:
         self._stop.set()

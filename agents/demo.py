@@ -25,6 +25,7 @@ import zenoh
 
 from agents.console import Parser, error, table, write_json, write_text_atomic
 from agents.request_cmd import ask
+from agents.supervisor import window_error
 from agents.zenoh_cfg import free_tcp_port, loopback_session
 from fleet.errors import TcrError
 from fleet.formation import Slot, formation_error, formation_state
@@ -53,6 +54,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime",
                    help="lockstep: run --lockstep-scenario tick by tick as fast as the fleet can, and compare with tcr sim")
     p.add_argument("--lockstep-scenario", default="paper-case1-corrected")
+    p.add_argument("--lockstep-window", type=int, default=None, metavar="TICKS",
+                   help="ticks the lock-step clock sends ahead of the slowest robot (the supervisor's default when not given; 1: one tick at a time)")
     p.add_argument("--no-record", action="store_true", help="do not record the run (by default tcr record writes <out>/run.mcap)")
     p.add_argument("--devices", choices=("sim", "emulated"), default="sim",
                    help="emulated: every agent runs its real drivers (Create 2 OI, NMEA GNSS) against `tcr emulate robot` on ptys")
@@ -248,6 +251,8 @@ def as_placed_summary(snap: dict) -> dict:
 
 def main(argv: list[str]) -> int:
     args = build_parser().parse_args(argv)
+    if args.lockstep_window is not None and (bad := window_error(args.lockstep_window)) is not None:
+        return error(PROG, bad)
     try:
         zone_files = plan_zone_scenarios(Path(args.zone)) if args.zone else None
     except (TcrError, ProtocolError, ValueError) as err:
@@ -398,7 +403,8 @@ def lockstep_main(args: argparse.Namespace, out: Path, fleet_name: str, endpoint
     procs.start("router", "router", "--listen", endpoint)
     wait_port(port, 10.0)
     recording = None if args.no_record else start_recorder(procs, fleet_name, endpoint, out)
-    procs.start("supervisor", "supervisor", "--fleet", fleet_name, "--clock", "lockstep", "--connect", endpoint)
+    window = () if args.lockstep_window is None else ("--lockstep-window", str(args.lockstep_window))
+    procs.start("supervisor", "supervisor", "--fleet", fleet_name, "--clock", "lockstep", "--connect", endpoint, *window)
     for rid in sc.robot_ids:
         procs.start(rid, "agent", "--id", rid, "--fleet", fleet_name, "--scenario", args.lockstep_scenario,
                     "--clock", "lockstep", "--connect", endpoint)

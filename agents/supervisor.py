@@ -40,6 +40,7 @@ from protocols import messages as m
 from protocols.errors import ProtocolError
 
 PROG = "tcr supervisor"
+DEFAULT_WINDOW = 4  # lock-step ticks in flight (see Supervisor._advance_clock)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -48,12 +49,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--clock", default="realtime", choices=("realtime", "lockstep"))
     p.add_argument("--join-speed-factor", type=float, default=0.7, help="leader cruise speed x this after a newcomer joins")
     p.add_argument("--join-spacing-m", type=float, default=1.0, help="rho step from the last slot to a newcomer's")
+    p.add_argument("--lockstep-window", type=int, default=DEFAULT_WINDOW, metavar="TICKS",
+                   help="lock-step: ticks sent ahead of the slowest member (1: each tick waits for the last)")
     p.add_argument("--max-seconds", type=float, default=0.0)
     p.add_argument("--report-dir", default=None, help="where the as-placed report of each completed placement goes (default $XDG_STATE_HOME/tcr-fleet/as-placed)")
     p.add_argument("--placed-tol-m", type=float, default=DEFAULT_TOL_M, help="a cone is placed when within this of its target (m)")
     p.add_argument("--placed-hold-s", type=float, default=3.0, help="... and has stayed there this long")
     add_zenoh_flags(p)
     return p
+
+
+def window_error(window: int) -> str | None:
+    """What is wrong with a --lockstep-window value, or None."""
+    if 1 <= window <= m.MAX_LOCKSTEP_WINDOW:
+        return None
+    return f"--lockstep-window: expected a whole number of ticks from 1 to {m.MAX_LOCKSTEP_WINDOW}, got {window}"
 
 
 def default_report_dir() -> Path:
@@ -94,10 +104,15 @@ class Supervisor:
         self._pose_at: dict[str, float] = {}
         self._estop_pub = session.declare_publisher(keys.estop_key(fleet), congestion_control=zenoh.CongestionControl.BLOCK)
         self._clock_pub = session.declare_publisher(keys.clock_key(fleet), congestion_control=zenoh.CongestionControl.BLOCK, express=True)
-        self._done: dict[int, set[str]] = {}
+        self._done: dict[str, int] = {}  # robot -> the newest tick it has stepped (agents step ticks in order)
         self._done_cv = threading.Condition()
-        self.tick = -1
+        self.tick = -1  # the newest tick every member has stepped
+        self.granted = -1  # the newest tick sent
+        self.window = DEFAULT_WINDOW
         self.ticking = False
+        self._warm = False  # the first tick of a (re)start has been stepped by every member
+        self._first: int | None = None  # that tick, once sent
+        self._sent_at = 0.0
         self._subs = [
             session.liveliness().declare_subscriber(keys.all_alive(fleet), self._on_alive, history=True),
             session.declare_subscriber(keys.all_status(fleet), self._on_status),
@@ -172,8 +187,9 @@ class Supervisor:
         d = self._done_dec.try_decode(sample.payload.to_bytes())
         if d is not None:
             with self._done_cv:
-                self._done.setdefault(d.tick, set()).add(d.robot_id)
-                self._done_cv.notify_all()
+                if d.tick > self._done.get(d.robot_id, -1):
+                    self._done[d.robot_id] = d.tick
+                    self._done_cv.notify_all()
 
     def _on_request(self, query: zenoh.Query) -> None:
         payload = query.payload.to_bytes() if query.payload is not None else b""
@@ -358,7 +374,7 @@ class Supervisor:
         return len(found)
 
     # ------------------------------------------------------------------ the supervisor's loop
-    def run(self, max_s: float, tick_limit: int = 0) -> None:
+    def run(self, max_s: float) -> None:
         start = time.monotonic()
         while not self._stop.is_set():
             with self._lock:
@@ -372,7 +388,8 @@ class Supervisor:
                     if not self.ticking:
                         self._stop.wait(0.02)
                         continue
-                self._tick_once()
+                    self._warm, self._first = False, None
+                self._advance_clock()
             else:
                 self._stop.wait(0.02)
             if max_s and time.monotonic() - start >= max_s:
@@ -415,21 +432,37 @@ class Supervisor:
                 return False
         return True
 
-    def _tick_once(self, timeout_s: float = 5.0) -> None:
+    def _advance_clock(self, wait_s: float = 0.05, resend_s: float = 0.5) -> None:
+        """Send ticks up to `window` ahead of the slowest member, then wait (up to wait_s) for a
+        member to report a step.
+
+        The leader depends on no follower and a follower only on its parent's pose of the tick
+        (which it keeps by tick), so members may be several ticks apart: the fleet runs at the
+        pace of its slowest step instead of a network round trip per tick. After a (re)start
+        the window is one tick until every member has stepped it (a member that missed the
+        first tick gets it again, instead of starting at a later one). Without progress for
+        resend_s the newest tick is sent again; a member ignores a tick it has stepped and
+        reports again."""
         f = self.formation
         assert f is not None
-        members = {f.leader, *f.slots}
-        k = self.tick + 1
-        self._clock_pub.put(codec.encode(m.ClockTick(tick=k, period_s=f.scenario.period_s)))
-        deadline = time.monotonic() + timeout_s
+        members = (f.leader, *f.slots)
         with self._done_cv:
-            while not members <= self._done.get(k, set()):
-                left = deadline - time.monotonic()
-                if left <= 0 or self._stop.is_set():
-                    return  # reported via status (tick does not advance); retried next loop
-                self._done_cv.wait(min(left, 0.05))
-            self._done.pop(k, None)
-        self.tick = k
+            self.tick = min(self._done.get(r, -1) for r in members)
+            if not self._warm and self._first is not None and self.tick >= self._first:
+                self._warm = True
+            ahead = self.window if self._warm else 1
+            now = time.monotonic()
+            if self.granted < self.tick + ahead:
+                while self.granted < self.tick + ahead:
+                    self.granted += 1
+                    self._clock_pub.put(codec.encode(m.ClockTick(tick=self.granted, period_s=f.scenario.period_s)))
+                    if self._first is None:
+                        self._first = self.granted
+                self._sent_at = now
+            elif now - self._sent_at >= resend_s:
+                self._clock_pub.put(codec.encode(m.ClockTick(tick=self.granted, period_s=f.scenario.period_s)))
+                self._sent_at = now
+            self._done_cv.wait_for(lambda: min(self._done.get(r, -1) for r in members) > self.tick or self._stop.is_set(), wait_s)
 
     def stop(self) -> None:
         self._stop.set()
@@ -443,6 +476,8 @@ class Supervisor:
 
 def main(argv: list[str]) -> int:
     args = build_parser().parse_args(argv)
+    if (bad := window_error(args.lockstep_window)) is not None:
+        return error(PROG, bad)
     try:
         keys.validate_id("fleet", args.fleet)
         session = open_session(args)
@@ -452,6 +487,7 @@ def main(argv: list[str]) -> int:
     if args.report_dir:
         sup.report_dir = Path(args.report_dir)
     sup.placed_tol_m, sup.placed_hold_s = args.placed_tol_m, args.placed_hold_s
+    sup.window = args.lockstep_window
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: sup.stop())
     try:

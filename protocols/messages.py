@@ -289,8 +289,13 @@ class EStop(Message, frozen=True, kw_only=True):
     stamp_ns: StampNs
 
 
+MAX_LOCKSTEP_WINDOW = 32  # ticks a lock-step clock may send ahead of its slowest member
+
+
 class ClockTick(Message, frozen=True, kw_only=True):
-    """Lock-step simulation: step once by ``period_s`` for tick ``tick``, then send StepDone."""
+    """Lock-step simulation: step by ``period_s`` through tick ``tick`` (every tick after the
+    last one stepped; a robot that has never stepped starts at ``tick``), sending a StepDone for
+    each. The clock sends at most MAX_LOCKSTEP_WINDOW ticks ahead of its slowest member."""
 
     tick: Tick
     period_s: Period_s

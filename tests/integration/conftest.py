@@ -53,13 +53,14 @@ class LoopbackFleet:
     def start(self, name: str, *args: str) -> subprocess.Popen:
         return self.fleet.start(name, *args)
 
-    def up(self, robots: list[tuple[str, str | list[str]]], scenario: str) -> None:
-        """Router, supervisor, agents (id, extra args) and a session of our own; all alive."""
+    def up(self, robots: list[tuple[str, str | list[str]]], scenario: str, supervisor_args: tuple[str, ...] = ()) -> None:
+        """Router, supervisor (with supervisor_args), agents (id, extra args) and a session of
+        our own; all alive."""
         self.start("router", "router", "--listen", self.endpoint)
         wait_port(self.port, 10.0)
         self.start(
             "supervisor", "supervisor", "--fleet", self.name, "--clock", self.clock, "--connect", self.endpoint,
-            "--report-dir", str(self.tmp / "as-placed"),
+            "--report-dir", str(self.tmp / "as-placed"), *supervisor_args,
         )
         for rid, extra in robots:
             self.agent(rid, scenario, extra)

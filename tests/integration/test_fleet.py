@@ -8,9 +8,11 @@ import signal
 from pathlib import Path
 
 import pytest
+from zenoh import Selector
 
 from fleet.scenario import load_scenario
 from fleet.sim import simulate
+from protocols import codec, keys
 from protocols import messages as m
 from tests.integration.conftest import LoopbackFleet, scenario_text, until
 
@@ -122,9 +124,12 @@ def test_stale_parent_makes_its_follower_stop(fleet: LoopbackFleet) -> None:
           and "stale_parent" not in fleet.robot("tcr-2").get("faults", []), 10.0)
 
 
-def test_lockstep_run_reproduces_tcr_sim(lockstep_fleet: LoopbackFleet) -> None:
+@pytest.mark.parametrize("window", [1, 8])
+def test_lockstep_run_reproduces_tcr_sim(lockstep_fleet: LoopbackFleet, window: int) -> None:
+    """One tick at a time, and with the clock 8 ticks ahead of the slowest robot (the leader
+    runs ahead; each follower must still use its parent's pose of the same tick)."""
     f = lockstep_fleet
-    f.up(CASE1, "paper-case1-corrected")
+    f.up(CASE1, "paper-case1-corrected", ("--lockstep-window", str(window)))
     assert f.ask("place", m.PlaceRequest(scenario_toml=scenario_text("paper-case1-corrected"))).ok
     n = 120  # 6 s of the case: the whole transient of tcr-2, most of tcr-3's
     until(f"tick {n}", lambda: f.status().get("tick", -1) >= n, 120.0, 0.2)
@@ -139,6 +144,37 @@ def test_lockstep_run_reproduces_tcr_sim(lockstep_fleet: LoopbackFleet) -> None:
                 first = (tr.id, k, (p.x_m, p.y_m, p.theta_rad), tuple(tr.pose[k]))
             worst = max(worst, d)
     assert worst <= 1e-9, (worst, first)
+    # a robot's pose queryable answers for a recent tick (how a follower recovers a missed one)
+    k = f.status()["tick"] - 2
+    got = [r.ok.payload.to_bytes() for r in f.session.get(Selector(keys.pose_key(f.name, "tcr-1"), {"tick": str(k)}), timeout=2.0) if r.ok]
+    assert [codec.Decoder(m.Pose).decode(b).tick for b in got] == [k]
+
+
+def test_lockstep_join_replans_the_leader_only_and_the_newcomer_steps_every_tick(lockstep_fleet: LoopbackFleet) -> None:
+    """A join while the clock runs ticks ahead: the newcomer's parent subscription starts
+    mid-window, so it must recover the parent's poses it missed (by asking for their ticks),
+    skip no tick and never wait out a tick. How well it settles is not asserted here: its
+    process starts in wall time while the ticks fly, so it joins at a tick this test does not
+    choose (the real-time join test checks the settling)."""
+    f = lockstep_fleet
+    f.up(CASE1, "demo-place")
+    assert f.ask("place", m.PlaceRequest(scenario_toml=scenario_text("demo-place"))).ok
+    until("the leader moving", lambda: (p := f.last_pose("tcr-1")) is not None and p.x_m > 0.3, 60.0, 0.05)
+    f.agent("tcr-4", "demo-place", "--pose=-3,0,0")
+    until("tcr-4 joined", lambda: "tcr-4" in (f.status().get("formation") or {}).get("joined", []), 30.0)
+    until("tcr-4 following", lambda: f.robot("tcr-4").get("mode") == "follower", 30.0)
+    joined_at = f.status()["tick"]
+    until("200 ticks more", lambda: f.status()["tick"] >= joined_at + 200, 30.0)
+    sent = f.status()["commands_sent"]
+    assert sent["tcr-2"] == {"place/AssignFollower": 1}
+    assert sent["tcr-3"] == {"place/AssignFollower": 1}
+    assert sent["tcr-1"] == {"place/AssignLeader": 1, "join/ReplacePlan": 1}
+    assert sent["tcr-4"] == {"join/AssignFollower": 1}
+    with f._lock:
+        ticks = [p.tick for p in f.poses["tcr-4"] if p.tick >= 0]
+    assert ticks == list(range(ticks[0], ticks[-1] + 1)), "the newcomer skipped or repeated a tick"
+    assert ticks[-1] >= joined_at + 200
+    assert "parent_tick_timeout" not in f.robot("tcr-4").get("faults", [])
 
 
 def test_garbage_on_every_agent_key_is_counted_and_dropped(fleet: LoopbackFleet) -> None:
