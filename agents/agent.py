@@ -1,10 +1,10 @@
 """`tcr agent`: one robot's process. Publishes its pose every period, subscribes to its parent's
 pose, runs its own MPC (agents/core.py) and drives its base.
 
-Threads: Zenoh callbacks only decode and store (newest parent pose with its arrival time,
-commands and e-stops into the core's inbox, clock ticks into a queue); the control loop runs on
-the main thread, on a drift-free schedule in real time (deadline += T, overruns counted, never a
-busy spin) or once per tick in lock-step simulation.
+Threads: Zenoh callbacks only decode and store (newest parent pose with its arrival time, or in
+lock-step the parent's poses by tick; commands and e-stops into the core's inbox, clock ticks
+into a queue); the control loop runs on the main thread, on a drift-free schedule in real time
+(deadline += T, overruns counted, never a busy spin) or once per tick in lock-step simulation.
 """
 
 from __future__ import annotations
