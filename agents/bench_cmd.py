@@ -39,7 +39,8 @@ TARGETS = {
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = Parser(prog=PROG, description="Benchmark the control step.")
+    p = Parser(prog=PROG, description="Benchmark the control step.",
+               epilog="the runtime and devices have their own: tcr bench latency | fleet | lockstep | drivers (each with --help)")
     p.add_argument("--scenario", default="paper-case1-corrected", help="closed-loop run to take instances from")
     p.add_argument("--baseline", type=int, default=150, metavar="N", help="instances for the cvxpy baseline (0 = skip)")
     p.add_argument("--repeat", type=int, default=3, metavar="R", help="replays of the instances per controller")
@@ -68,6 +69,10 @@ def main(argv: list[str]) -> int:
         from agents import bench_fleet
 
         return (bench_fleet.latency_main if argv[0] == "latency" else bench_fleet.fleet_main)(argv[1:])
+    if argv and argv[0] == "lockstep":  # lock-step speed, clock windows side by side (agents/bench_lockstep.py)
+        from agents import bench_lockstep
+
+        return bench_lockstep.main(argv[1:])
     if argv and argv[0] == "drivers":  # the device side (agents/bench_drivers.py)
         from agents import bench_drivers
 

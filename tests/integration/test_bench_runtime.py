@@ -38,3 +38,18 @@ def test_wake_floor_measures_both_gaps() -> None:
     for v in res.values():
         assert v["n"] == 20 and 0 < v["p50"] <= v["p99"]
 
+
+
+def test_lockstep_bench_runs_each_window_and_compares_with_tcr_sim(tmp_path: Path) -> None:
+    out = tmp_path / "lockstep.json"
+    r = subprocess.run(
+        [sys.executable, "-m", "agents.cli", "bench", "lockstep", "--windows", "1,8", "--repeat", "1", "--json", str(out)],
+        cwd=tmp_path, capture_output=True, text=True, timeout=200, env=os.environ | {"PYTHONPATH": str(Path(__file__).resolve().parents[2])},
+    )
+    assert r.returncode == 0, r.stderr
+    res = json.loads(out.read_text())
+    assert set(res["windows"]) == {"1", "8"}
+    for w in res["windows"].values():
+        assert w["ticks"] == 600 and w["matches_sim"] and len(w["realtime_factor"]["runs"]) == 1
+        assert w["realtime_factor"]["median"] > 0
+    assert "window 8 / window 1:" in r.stdout
