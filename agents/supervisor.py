@@ -40,7 +40,7 @@ from protocols import messages as m
 from protocols.errors import ProtocolError
 
 PROG = "tcr supervisor"
-DEFAULT_WINDOW = 4  # lock-step ticks in flight (see Supervisor._advance_clock)
+DEFAULT_WINDOW = 8  # lock-step ticks in flight (see Supervisor._advance_clock)
 
 
 def build_parser() -> argparse.ArgumentParser:
