@@ -120,8 +120,16 @@ def test_stale_parent_makes_its_follower_stop(fleet: LoopbackFleet) -> None:
         until("tcr-2 at rest", lambda: (p := fleet.last_pose("tcr-2")) is not None and p.v_mps == 0.0 and p.omega_radps == 0.0, 5.0)
     finally:
         os.kill(leader.pid, signal.SIGCONT)
-    until("tcr-2 following again", lambda: fleet.robot("tcr-2").get("mode") == "follower"
-          and "stale_parent" not in fleet.robot("tcr-2").get("faults", []), 10.0)
+    try:
+        until("tcr-2 following again", lambda: fleet.robot("tcr-2").get("mode") == "follower"
+              and "stale_parent" not in fleet.robot("tcr-2").get("faults", []), 10.0)
+    except AssertionError:  # once in CI (not reproduced in 20 runs): say what each side saw
+        st = fleet.status()
+        for rid in ("tcr-1", "tcr-2"):
+            r = st.get("robots", {}).get(rid, {})
+            print("DBG", rid, r.get("mode"), r.get("faults"), r.get("pose_age_s"), r.get("x_m"))
+        print("DBG alive", st.get("alive"), "lost", st.get("lost"), "last tcr-1 pose", fleet.last_pose("tcr-1"))
+        raise
 
 
 @pytest.mark.parametrize("window", [1, 8])
