@@ -15,14 +15,19 @@ from agents.bench_fleet import wake_floor
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
 
 
-def test_fleet_bench_reports_both_schedules(tmp_path: Path) -> None:
-    out = tmp_path / "fleet.json"
+def bench(tmp_path: Path, *args: str) -> tuple[subprocess.CompletedProcess, dict]:
+    """tcr bench ARGS --json OUT in tmp_path; the process and what it wrote."""
+    out = tmp_path / "bench.json"
     r = subprocess.run(
-        [sys.executable, "-m", "agents.cli", "bench", "fleet", "--agents", "3", "--seconds", "2", "--json", str(out)],
+        [sys.executable, "-m", "agents.cli", "bench", *args, "--json", str(out)],
         cwd=tmp_path, capture_output=True, text=True, timeout=200, env=os.environ | {"PYTHONPATH": str(Path(__file__).resolve().parents[2])},
     )
     assert r.returncode == 0, r.stderr
-    res = json.loads(out.read_text())
+    return r, json.loads(out.read_text())
+
+
+def test_fleet_bench_reports_both_schedules(tmp_path: Path) -> None:
+    r, res = bench(tmp_path, "fleet", "--agents", "3", "--seconds", "2")
     assert set(res) == {"own", "sync"}
     for mode, run in res.items():
         assert run["parent_sync"] is (mode == "sync")
@@ -41,13 +46,7 @@ def test_wake_floor_measures_both_gaps() -> None:
 
 
 def test_lockstep_bench_runs_each_window_and_compares_with_tcr_sim(tmp_path: Path) -> None:
-    out = tmp_path / "lockstep.json"
-    r = subprocess.run(
-        [sys.executable, "-m", "agents.cli", "bench", "lockstep", "--windows", "1,8", "--repeat", "1", "--json", str(out)],
-        cwd=tmp_path, capture_output=True, text=True, timeout=200, env=os.environ | {"PYTHONPATH": str(Path(__file__).resolve().parents[2])},
-    )
-    assert r.returncode == 0, r.stderr
-    res = json.loads(out.read_text())
+    r, res = bench(tmp_path, "lockstep", "--windows", "1,8", "--repeat", "1")
     assert set(res["windows"]) == {"1", "8"}
     for w in res["windows"].values():
         assert w["ticks"] == 600 and w["matches_sim"] and len(w["realtime_factor"]["runs"]) == 1
