@@ -26,6 +26,7 @@ import zenoh
 from agents.base import Base, SimBase
 from agents.console import Parser, error
 from agents.core import AgentConfig, AgentCore, StepReport
+from agents.loopstats import LateCounts, Window
 from agents.zenoh_cfg import add_zenoh_flags, open_session
 from fleet.errors import TcrError
 from fleet.scenario import load_scenario
@@ -57,37 +58,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-parent-sync", action="store_true", help="a follower runs on its own fixed schedule instead of starting each period on its parent's pose")
     add_zenoh_flags(p)
     return p
-
-
-class Window:
-    """The newest n samples in a ring, and their median and p99 (a status at 4 Hz asks for
-    four of these: sorting four deques of 2000 floats took ~0.35 ms, np.partition ~0.03 ms)."""
-
-    def __init__(self, n: int = 2000) -> None:
-        self._a = np.zeros(n)
-        self._i = 0
-        self._full = False
-
-    def add(self, x: float) -> None:
-        self._a[self._i] = x
-        self._i += 1
-        if self._i == self._a.size:
-            self._i, self._full = 0, True
-
-    def __len__(self) -> int:
-        return self._a.size if self._full else self._i
-
-    def pct(self) -> tuple[float | None, float | None]:
-        """(median, p99) of the samples, clamped at 0; (None, None) without any. The median of
-        an even count is the mean of the middle two; p99 is the sample at rank int(0.99 n)."""
-        n = len(self)
-        if n == 0:
-            return None, None
-        a = self._a[:n]
-        k99 = min(n - 1, int(0.99 * n))
-        lo, hi = (n - 1) // 2, n // 2
-        s = np.partition(a, sorted({lo, hi, k99}))
-        return max(0.0, 0.5 * (float(s[lo]) + float(s[hi]))), max(0.0, float(s[k99]))
 
 
 def parse_pose(text: str) -> tuple[float, float, float]:
@@ -125,6 +95,7 @@ class AgentNode:
         self._latency_us = Window(2000)
         self._step_us = Window(2000)
         self._jitter_us = Window(2000)
+        self._late = LateCounts()
         self._p2c_us = Window(2000)
         self.parent_sync = True
         self.client = False  # a Zenoh client: its only way to the fleet is a router
@@ -261,6 +232,7 @@ class AgentNode:
             step_p50_us=s50,
             step_p99_us=s99,
             jitter_p99_us=j99,
+            late_counts=[] if self.lockstep else list(self._late.counts),
             pose_to_command_p50_us=c50,
             pose_to_command_p99_us=c99,
             quality=self.base.quality(),
@@ -409,7 +381,9 @@ class AgentNode:
         due = start
         while not self._stop.is_set():
             began = clock()
-            self._jitter_us.add(max(0.0, (began - due) * 1e6))
+            late_us = max(0.0, (began - due) * 1e6)
+            self._jitter_us.add(late_us)
+            self._late.add(late_us)
             self.period(began)
             if clock() - due > T:
                 self.overruns += 1

@@ -34,6 +34,7 @@ import zenoh
 from agents import certs_cmd
 from agents.console import Parser, error, table, write_json
 from agents.demo import Fleet, scenario_text, wait_alive, wait_port
+from agents.loopstats import p99_bound_us
 from agents.request_cmd import ask
 from agents.zenoh_cfg import free_tcp_port, loopback_session, open_session
 from fleet.errors import TcrError
@@ -341,12 +342,18 @@ def fleet_main(argv: list[str]) -> int:
     except TcrError as err:
         return error("tcr bench fleet", str(err))
     t = FLEET_TARGETS
-    print(table(["schedule", "agents", "periods", "missed", "missed %", "jitter p99 worst agent (us)", "median agent (us)",
+    print(table(["schedule", "agents", "periods", "missed", "missed %", "jitter p99 worst agent (us, <=)", "median agent (us, <=)",
                  "RSS median / max (MB)", "machine busy / steal %"],
                 [[mode, r["agents"], r["periods"], r["missed_deadlines"], r["missed_pct"], r["jitter_p99_us_worst_agent"],
                   r["jitter_p99_us_median_agent"],
                   f"{r['rss_mb']['median']:.0f} / {r['rss_mb']['max']:.0f}" if r["rss_mb"]["max"] is not None else "-",
                   f"{r['machine'].get('busy_pct', 0):.0f} / {r['machine'].get('steal_pct', 0):.1f}"] for mode, r in runs.items()]))
+    for mode, r in runs.items():
+        ps = r["placement_start"]
+        print(f"{mode}: the window starts {ps['seconds_to_steady']:.1f} s after the place request, once every agent runs its"
+              f" controller; before it, {ps['missed_deadlines']} deadlines were missed (building the controllers, first QPs)."
+              f" Jitter p99 is each agent's over the window, to its 0.25 ms bucket rounded up; the agents' own rolling p99"
+              f" (last 2000 periods, reaching back before the window) gave {r['jitter_p99_us_rolling_2000_worst_agent'] or 0:.0f} us worst")
     for mode, r in runs.items():
         cp = r["core_pct"]
         ok = r["missed_pct"] <= t["missed_pct"] and (r["jitter_p99_us_worst_agent"] or math.inf) <= t["jitter_p99_us"]
@@ -359,6 +366,21 @@ def fleet_main(argv: list[str]) -> int:
 
 
 FLEET_TARGETS = {"missed_pct": 0.1, "jitter_p99_us": 5000.0, "rss_mb": 80.0}
+
+
+def steady(session: zenoh.Session, name: str, ids: list[str], procs: Fleet, settle_s: float = 2.0, deadline_s: float = 60.0) -> float:
+    """Wait until every agent runs its controller (its mode is its role: leader or follower),
+    then settle_s more; the seconds that took. The measurement window starts there."""
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < deadline_s:
+        robots = ask(session, name, "status", m.StatusRequest(), 10.0).data["robots"]
+        if all(robots.get(r, {}).get("mode") in ("leader", "follower") and robots[r]["mode"] == robots[r].get("role") for r in ids):
+            time.sleep(settle_s)
+            return time.monotonic() - t0
+        if procs.dead():
+            raise TcrError(f"processes exited early: {', '.join(procs.dead())}")
+        time.sleep(0.2)
+    raise TcrError(f"not every agent under control {deadline_s:g} s after the placement")
 
 
 def _fleet_run(n: int, seconds: float, parent_sync: bool, out: Path) -> dict:
@@ -380,9 +402,11 @@ def _fleet_run(n: int, seconds: float, parent_sync: bool, out: Path) -> dict:
             procs.start(rid, "agent", "--id", rid, "--fleet", name, "--scenario", str(sc_path), "--connect", endpoint, "--mode", "client", *extra)
         session = loopback_session(endpoint)
         wait_alive(session, name, set(ids), 120.0, procs)
+        before = ask(session, name, "status", m.StatusRequest(), 10.0).data["robots"]
         rep = ask(session, name, "place", m.PlaceRequest(scenario_toml=sc_path.read_text()), 30.0)
         if not rep.ok:
             raise TcrError(rep.message)
+        placed = steady(session, name, ids, procs)
         t0 = time.monotonic()
         first = ask(session, name, "status", m.StatusRequest(), 10.0).data["robots"]
         c0, p0 = cpu_split(), {k: proc_cpu_s(p.pid) for k, p in procs.procs.items()}
@@ -399,13 +423,24 @@ def _fleet_run(n: int, seconds: float, parent_sync: bool, out: Path) -> dict:
         procs.stop_all()
     periods = sum(last[r]["periods"] - first.get(r, {}).get("periods", 0) for r in ids if r in last)
     missed = sum(last[r]["overruns"] - first.get(r, {}).get("overruns", 0) for r in ids if r in last)
-    jit = [last[r]["jitter_p99_us"] for r in ids if r in last and last[r].get("jitter_p99_us") is not None]
+    # the placement's start (each agent builds its controller and sets up its first QP on the
+    # loop thread): counted apart, from just before the place request to the window's start
+    start_missed = sum(first[r]["overruns"] - before.get(r, {}).get("overruns", 0) for r in ids if r in first)
+    # each agent's p99 lateness over exactly this window, from its cumulative counts (to the
+    # counts' 0.25 ms bucket, rounded up); its rolling p99 (last 2000 periods) reaches back
+    # before the window, into the placement's start
+    jit = [b for r in ids if r in last and (b := p99_bound_us(first.get(r, {}).get("late_counts", []), last[r].get("late_counts", []))) is not None]
+    rolling = [last[r]["jitter_p99_us"] for r in ids if r in last and last[r].get("jitter_p99_us") is not None]
     res = {
         "agents": n, "parent_sync": parent_sync, "seconds": wall, "periods": periods, "missed_deadlines": missed,
-        "missed_pct": 100.0 * missed / max(1, periods), "jitter_p99_us_worst_agent": max(jit) if jit else None,
-        "jitter_p99_us_median_agent": float(np.median(jit)) if jit else None,
+        "missed_pct": 100.0 * missed / max(1, periods),
+        "jitter_p99_us_worst_agent": max(jit) if jit and math.isfinite(max(jit)) else None,  # None: no counts, or above every bucket
+        "jitter_p99_us_median_agent": float(np.median(jit)) if jit and math.isfinite(float(np.median(jit))) else None,
+        "agents_p99_above_buckets": sum(1 for j in jit if not math.isfinite(j)),
+        "jitter_p99_us_rolling_2000_worst_agent": max(rolling) if rolling else None,
         "rss_mb": {"median": float(np.median(rss)) if rss else None, "max": max(rss) if rss else None},
         "reporting": len(last), "targets": FLEET_TARGETS,
+        "placement_start": {"missed_deadlines": start_missed, "seconds_to_steady": placed},
         "machine": cpu_share(c0, c1),
         "core_pct": {"agents_total": sum(v for k, v in share.items() if k in ids),
                      "agent_median": float(np.median([share[k] for k in ids if k in share])) if share else None,

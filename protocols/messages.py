@@ -308,6 +308,10 @@ class StepDone(Message, frozen=True, kw_only=True):
     tick: Tick
 
 
+# upper edges of the buckets of Status.late_counts (us): 0.25 ms steps to 10 ms, then coarser
+LATE_EDGES_US: tuple[float, ...] = (*(250.0 * i for i in range(1, 41)), 12500.0, 15000.0, 20000.0, 30000.0, 50000.0, 100000.0)
+
+
 class Status(Message, frozen=True, kw_only=True):
     """What a robot is doing, a few times a second.
 
@@ -344,6 +348,9 @@ class Status(Message, frozen=True, kw_only=True):
     step_p50_us: Annotated[float, msgspec.Meta(ge=0, le=1e9)] | None = None
     step_p99_us: Annotated[float, msgspec.Meta(ge=0, le=1e9)] | None = None
     jitter_p99_us: Annotated[float, msgspec.Meta(ge=0, le=1e9)] | None = None
+    # every period since start, counted by how late it started (buckets: LATE_EDGES_US, and one
+    # above them): two statuses give the exact lateness distribution of the periods between
+    late_counts: Annotated[list[Count], msgspec.Meta(max_length=64)] = []
     pose_to_command_p50_us: Annotated[float, msgspec.Meta(ge=0, le=1e9)] | None = None
     pose_to_command_p99_us: Annotated[float, msgspec.Meta(ge=0, le=1e9)] | None = None
     # where the own pose comes from (a robot on GNSS: the fix gate's verdict), the position's

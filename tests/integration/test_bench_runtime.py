@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 
 from agents.bench_fleet import wake_floor
+from protocols.messages import LATE_EDGES_US
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
 
@@ -33,6 +34,8 @@ def test_fleet_bench_reports_both_schedules(tmp_path: Path) -> None:
         assert run["parent_sync"] is (mode == "sync")
         assert run["reporting"] == 3 and run["periods"] > 3 * 2 * 20 * 0.5  # every agent ran its periods
         assert run["jitter_p99_us_worst_agent"] is not None and run["rss_mb"]["max"] > 0
+        assert run["jitter_p99_us_worst_agent"] in LATE_EDGES_US  # from the window's lateness counts
+        assert run["placement_start"]["seconds_to_steady"] > 0 and run["jitter_p99_us_rolling_2000_worst_agent"] is not None
         assert run["core_pct"]["agents_total"] > 0 and run["core_pct"]["router"] is not None
     assert "own:" in r.stdout and "sync:" in r.stdout
 

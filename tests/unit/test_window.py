@@ -1,11 +1,11 @@
-"""The agent's sample windows (agents/agent.py Window): the newest n samples, median and p99."""
+"""The agent's sample windows (agents/loopstats.py Window): the newest n samples, median and p99."""
 
 import random
 import statistics
 
 import pytest
 
-from agents.agent import Window
+from agents.loopstats import Window
 
 
 def _ref(xs: list[float]) -> tuple[float, float]:
