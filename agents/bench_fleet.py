@@ -321,7 +321,8 @@ def star_scenario(n: int) -> str:
 
 
 def fleet_main(argv: list[str]) -> int:
-    p = Parser(prog="tcr bench fleet", description="N agent processes in real time on this machine.")
+    p = Parser(prog="tcr bench fleet", description="N agent processes in real time on this machine: missed deadlines and each agent's"
+               " period-start lateness (p99) over --seconds, from once every agent runs its controller after the placement.")
     p.add_argument("--agents", type=int, default=10)
     p.add_argument("--seconds", type=float, default=60.0)
     p.add_argument("--schedule", choices=("own", "sync", "both"), default="both",
