@@ -430,7 +430,8 @@ def _fleet_run(n: int, seconds: float, parent_sync: bool, out: Path) -> dict:
     # each agent's p99 lateness over exactly this window, from its cumulative counts (to the
     # counts' 0.25 ms bucket, rounded up); its rolling p99 (last 2000 periods) reaches back
     # before the window, into the placement's start
-    jit = [b for r in ids if r in last and (b := p99_bound_us(first.get(r, {}).get("late_counts", []), last[r].get("late_counts", []))) is not None]
+    by_agent = {r: b for r in ids if r in last and (b := p99_bound_us(first.get(r, {}).get("late_counts", []), last[r].get("late_counts", []))) is not None}
+    jit = list(by_agent.values())
     rolling = [last[r]["jitter_p99_us"] for r in ids if r in last and last[r].get("jitter_p99_us") is not None]
     res = {
         "agents": n, "parent_sync": parent_sync, "seconds": wall, "periods": periods, "missed_deadlines": missed,
@@ -438,6 +439,7 @@ def _fleet_run(n: int, seconds: float, parent_sync: bool, out: Path) -> dict:
         "jitter_p99_us_worst_agent": max(jit) if jit and math.isfinite(max(jit)) else None,  # None: no counts, or above every bucket
         "jitter_p99_us_median_agent": float(np.median(jit)) if jit and math.isfinite(float(np.median(jit))) else None,
         "agents_p99_above_buckets": sum(1 for j in jit if not math.isfinite(j)),
+        "jitter_p99_us_by_agent": {r: (b if math.isfinite(b) else None) for r, b in by_agent.items()},
         "jitter_p99_us_rolling_2000_worst_agent": max(rolling) if rolling else None,
         "rss_mb": {"median": float(np.median(rss)) if rss else None, "max": max(rss) if rss else None},
         "reporting": len(last), "targets": FLEET_TARGETS,
