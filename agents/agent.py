@@ -20,7 +20,6 @@ import threading
 import time
 from collections.abc import Callable
 
-import numpy as np
 import zenoh
 
 from agents.base import Base, SimBase

@@ -40,8 +40,8 @@ def parse_windows(text: str) -> list[int]:
     except ValueError:
         raise ValueError(f"--windows: expected whole numbers separated by commas, got {text!r}") from None
     for w in ws:
-        if (bad := window_error(w)) is not None:
-            raise ValueError(bad.replace("--lockstep-window", "--windows"))
+        if (bad := window_error(w, "--windows")) is not None:
+            raise ValueError(bad)
     return ws
 
 

@@ -59,11 +59,11 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def window_error(window: int) -> str | None:
-    """What is wrong with a --lockstep-window value, or None."""
+def window_error(window: int, flag: str = "--lockstep-window") -> str | None:
+    """What is wrong with a lock-step window given as `flag`, or None."""
     if 1 <= window <= m.MAX_LOCKSTEP_WINDOW:
         return None
-    return f"--lockstep-window: expected a whole number of ticks from 1 to {m.MAX_LOCKSTEP_WINDOW}, got {window}"
+    return f"{flag}: expected a whole number of ticks from 1 to {m.MAX_LOCKSTEP_WINDOW}, got {window}"
 
 
 def default_report_dir() -> Path:
@@ -110,8 +110,7 @@ class Supervisor:
         self.granted = -1  # the newest tick sent
         self.window = DEFAULT_WINDOW
         self.ticking = False
-        self._warm = False  # the first tick of a (re)start has been stepped by every member
-        self._first: int | None = None  # that tick, once sent
+        self._first: int | None = None  # the first tick sent since the clock (re)started
         self._sent_at = 0.0
         self._subs = [
             session.liveliness().declare_subscriber(keys.all_alive(fleet), self._on_alive, history=True),
@@ -388,7 +387,7 @@ class Supervisor:
                     if not self.ticking:
                         self._stop.wait(0.02)
                         continue
-                    self._warm, self._first = False, None
+                    self._first = None
                 self._advance_clock()
             else:
                 self._stop.wait(0.02)
@@ -448,21 +447,22 @@ class Supervisor:
         members = (f.leader, *f.slots)
         with self._done_cv:
             self.tick = min(self._done.get(r, -1) for r in members)
-            if not self._warm and self._first is not None and self.tick >= self._first:
-                self._warm = True
-            ahead = self.window if self._warm else 1
+            # one tick until every member has stepped the first since the (re)start, then the window
+            ahead = self.window if self._first is not None and self.tick >= self._first else 1
             now = time.monotonic()
             if self.granted < self.tick + ahead:
                 while self.granted < self.tick + ahead:
                     self.granted += 1
-                    self._clock_pub.put(codec.encode(m.ClockTick(tick=self.granted, period_s=f.scenario.period_s)))
-                    if self._first is None:
-                        self._first = self.granted
+                    self._first = self.granted if self._first is None else self._first
+                    self._put_tick(self.granted, f.scenario.period_s)
                 self._sent_at = now
             elif now - self._sent_at >= resend_s:
-                self._clock_pub.put(codec.encode(m.ClockTick(tick=self.granted, period_s=f.scenario.period_s)))
+                self._put_tick(self.granted, f.scenario.period_s)
                 self._sent_at = now
             self._done_cv.wait_for(lambda: min(self._done.get(r, -1) for r in members) > self.tick or self._stop.is_set(), wait_s)
+
+    def _put_tick(self, tick: int, period_s: float) -> None:
+        self._clock_pub.put(codec.encode(m.ClockTick(tick=tick, period_s=period_s)))
 
     def stop(self) -> None:
         self._stop.set()
