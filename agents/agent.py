@@ -13,6 +13,7 @@ import argparse
 import collections
 import gc
 import math
+import os
 import queue
 import signal
 import sys
@@ -286,6 +287,12 @@ class AgentNode:
             )
         )
         self._pub_pose.put(self._last_pose)
+        if not self.lockstep:
+            # Let Zenoh's send thread go first. It is woken by the put, usually onto this CPU,
+            # and waited behind the control step (~0.5 ms on this VM) before the pose left:
+            # `tcr bench latency` transport p50 ~900 us without this, ~400 us with it. In
+            # lock-step the window hides it and throughput matters more (~4 % slower with it).
+            os.sched_yield()
         if tick >= 0:
             self._recent[tick] = self._last_pose
             if len(self._recent) > PARENT_TICKS_KEPT:
