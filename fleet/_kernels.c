@@ -51,6 +51,22 @@ static int arr_len(const Arr *a, Py_ssize_t want, const char *name) {
     return 0;
 }
 
+/* an index array: C-contiguous int64 (numpy's intp on a 64-bit build) */
+static int iarr_get(PyObject *obj, Py_buffer *v, const char *name) {
+    if (PyObject_GetBuffer(obj, v, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) {
+        PyErr_Format(PyExc_TypeError, "%s: expected a C-contiguous int64 array", name);
+        return -1;
+    }
+    const char *f = v->format ? v->format : "B";
+    if (f[0] == '<' || f[0] == '=') f++;
+    if (v->itemsize != 8 || !(strcmp(f, "l") == 0 || strcmp(f, "q") == 0)) {
+        PyErr_Format(PyExc_TypeError, "%s: expected int64, got format %s", name, v->format ? v->format : "B");
+        PyBuffer_Release(v);
+        return -1;
+    }
+    return 0;
+}
+
 /* Python's (a + pi) % (2 pi) - pi: floor-modulo, result in [-pi, pi) */
 static inline double wrap(double a) {
     const double two_pi = 2.0 * M_PI;
@@ -293,9 +309,148 @@ done:
     return ret;
 }
 
+/*
+ * qp_values(theta, f, qbar2, rbar2, u_lo, u_hi, u_prev, nx, nu, Np, Nc, soft_lower, y_lo,
+ *           soft_upper, y_hi, H, g, l, u, Ad, P_gather, P_diag, A_gather, Px, Ax) -> max(Px)
+ * fleet.mpc.CondensedLtvMpc.solve, from the condensed (theta, f) to OSQP's values, in one call
+ * (its numpy form is ~15 small operations, each paying dispatch on a cold cache every period):
+ *   H[:nd, :nd] = theta' diag(qbar2) theta (+ rbar2 on the diagonal), g[:nd] = theta' diag(qbar2) f,
+ *   the u~ box rows of l/u, the soft-output rows of Ad and l/u, Px = H gathered, Ax = Ad gathered.
+ * Only the causal part of theta is visited: column block l is zero above predicted step l.
+ * y_lo/y_hi are None (unbounded) or (Np, len(soft_*)); Ax is None when there are no soft rows.
+ * Returns max(Px) (NaN if any entry is NaN), which the caller checks against its bound.
+ */
+static PyObject *qp_values(PyObject *self, PyObject *args) {
+    PyObject *oth, *of, *oq, *orb, *olo, *ohi, *oup, *osl, *oyl, *osu, *oyh, *oH, *og, *ol, *ou, *oAd, *opg, *opd, *oag,
+        *opx, *oax;
+    Py_ssize_t nx, nu, Np, Nc;
+    if (!PyArg_ParseTuple(args, "OOOOOOOnnnnOOOOOOOOOOOOOO", &oth, &of, &oq, &orb, &olo, &ohi, &oup, &nx, &nu, &Np,
+                          &Nc, &osl, &oyl, &osu, &oyh, &oH, &og, &ol, &ou, &oAd, &opg, &opd, &oag, &opx, &oax))
+        return NULL;
+    Arr th = {0}, f = {0}, q = {0}, rb = {0}, ulo = {0}, uhi = {0}, up = {0}, yl = {0}, yh = {0}, H = {0}, g = {0},
+        l = {0}, u = {0}, Ad = {0}, Px = {0}, Ax = {0};
+    Py_buffer pg, pd, ag;
+    int pg_held = 0, pd_held = 0, ag_held = 0;
+    PyObject *ret = NULL;
+    Py_ssize_t nd = nu * Nc, nz = nd + 1, nl = 0, nh = 0;
+    if (nx < 1 || nu < 1 || Np < 1 || Nc < 1 || Nc > Np || !PyTuple_Check(osl) || !PyTuple_Check(osu)) {
+        PyErr_SetString(PyExc_ValueError, "qp_values: bad sizes or soft outputs not tuples");
+        return NULL;
+    }
+    nl = PyTuple_GET_SIZE(osl);
+    nh = PyTuple_GET_SIZE(osu);
+    Py_ssize_t m = 2 * nd + (nl + nh) * Np + 1;
+    if (arr_get(oth, &th, 0, "theta") || arr_get(of, &f, 0, "f") || arr_get(oq, &q, 0, "qbar2") ||
+        arr_get(orb, &rb, 0, "rbar2") || arr_get(olo, &ulo, 0, "u_lo") || arr_get(ohi, &uhi, 0, "u_hi") ||
+        arr_get(oup, &up, 0, "u_prev") || arr_get(oH, &H, 1, "H") || arr_get(og, &g, 1, "g") ||
+        arr_get(ol, &l, 1, "l") || arr_get(ou, &u, 1, "u") || arr_get(oAd, &Ad, 1, "Ad") ||
+        arr_get(opx, &Px, 1, "Px"))
+        goto done;
+    if (oyl != Py_None && arr_get(oyl, &yl, 0, "y_lo")) goto done;
+    if (oyh != Py_None && arr_get(oyh, &yh, 0, "y_hi")) goto done;
+    if (oax != Py_None && arr_get(oax, &Ax, 1, "Ax")) goto done;
+    if (iarr_get(opg, &pg, "P_gather")) goto done;
+    pg_held = 1;
+    if (iarr_get(opd, &pd, "P_diag")) goto done;
+    pd_held = 1;
+    if (iarr_get(oag, &ag, "A_gather")) goto done;
+    ag_held = 1;
+    if (arr_len(&th, Np * nx * nd, "theta") || arr_len(&f, Np * nx, "f") || arr_len(&q, Np * nx, "qbar2") ||
+        arr_len(&rb, nd, "rbar2") || arr_len(&ulo, nu, "u_lo") || arr_len(&uhi, nu, "u_hi") ||
+        arr_len(&up, nu, "u_prev") || arr_len(&H, nz * nz, "H") || arr_len(&g, nz, "g") || arr_len(&l, m, "l") ||
+        arr_len(&u, m, "u") || arr_len(&Ad, m * nz, "Ad") || (yl.held && arr_len(&yl, Np * nl, "y_lo")) ||
+        (yh.held && arr_len(&yh, Np * nh, "y_hi")))
+        goto done;
+    if (pd.len / 8 != nd || Px.n != pg.len / 8 || (Ax.held ? Ax.n != ag.len / 8 : (nl + nh) > 0)) {
+        PyErr_SetString(PyExc_ValueError, "qp_values: Px/Ax do not match their gathers (Ax is needed with soft rows)");
+        goto done;
+    }
+    const Py_ssize_t *ipg = pg.buf, *ipd = pd.buf, *iag = ag.buf;
+    for (Py_ssize_t k = 0; k < pg.len / 8; k++)
+        if (ipg[k] < 0 || ipg[k] >= nz * nz) { PyErr_SetString(PyExc_IndexError, "P_gather out of range"); goto done; }
+    for (Py_ssize_t k = 0; k < nd; k++)
+        if (ipd[k] < 0 || ipd[k] >= Px.n) { PyErr_SetString(PyExc_IndexError, "P_diag out of range"); goto done; }
+    if (Ax.held)
+        for (Py_ssize_t k = 0; k < Ax.n; k++)
+            if (iag[k] < 0 || iag[k] >= m * nz) { PyErr_SetString(PyExc_IndexError, "A_gather out of range"); goto done; }
+    /* H move block (upper triangle accumulated row by row over the causal columns) and g */
+    for (Py_ssize_t a = 0; a < nd; a++) {
+        memset(H.p + a * nz, 0, (size_t)nd * sizeof(double));
+        g.p[a] = 0.0;
+    }
+    for (Py_ssize_t r = 0; r < Np * nx; r++) {
+        Py_ssize_t i = r / nx, live = (i < Nc - 1 ? i + 1 : Nc) * nu;
+        const double *t = th.p + r * nd;
+        double qr = q.p[r], fr = f.p[r];
+        for (Py_ssize_t a = 0; a < live; a++) {
+            double w = qr * t[a];
+            double *Ha = H.p + a * nz;
+            for (Py_ssize_t b = a; b < live; b++) Ha[b] += w * t[b];
+            g.p[a] += w * fr;
+        }
+    }
+    for (Py_ssize_t a = 0; a < nd; a++) {
+        H.p[a * nz + a] += rb.p[a];
+        for (Py_ssize_t b = a + 1; b < nd; b++) H.p[b * nz + a] = H.p[a * nz + b];
+    }
+    /* u~ box: l/u rows nd .. 2 nd, one block of nu per move */
+    for (Py_ssize_t mv = 0; mv < Nc; mv++)
+        for (Py_ssize_t j = 0; j < nu; j++) {
+            l.p[nd + mv * nu + j] = ulo.p[j] - up.p[j];
+            u.p[nd + mv * nu + j] = uhi.p[j] - up.p[j];
+        }
+    /* soft output rows: theta's row of output o at every step, bound shifted by the free response */
+    Py_ssize_t r0 = 2 * nd;
+    for (int side = 0; side < 2; side++) {
+        PyObject *outs = side ? osu : osl;
+        Arr *yb = side ? &yh : &yl;
+        Py_ssize_t no = side ? nh : nl;
+        for (Py_ssize_t j = 0; j < no; j++) {
+            Py_ssize_t o = PyLong_AsSsize_t(PyTuple_GET_ITEM(outs, j));
+            if (o < 0 || o >= nx) {
+                if (!PyErr_Occurred()) PyErr_SetString(PyExc_IndexError, "soft output out of range");
+                goto done;
+            }
+            for (Py_ssize_t i = 0; i < Np; i++) {
+                memcpy(Ad.p + (r0 + i) * nz, th.p + (i * nx + o) * nd, (size_t)nd * sizeof(double));
+                double fo = f.p[i * nx + o];
+                /* np.maximum / np.minimum against OSQP's infinity: a NaN stays NaN */
+                if (side == 0) {
+                    double b = (yb->held ? yb->p[i * no + j] : -1e30) - fo;
+                    l.p[r0 + i] = (b != b || b > -1e30) ? b : -1e30;
+                } else {
+                    double b = (yb->held ? yb->p[i * no + j] : 1e30) - fo;
+                    u.p[r0 + i] = (b != b || b < 1e30) ? b : 1e30;
+                }
+            }
+            r0 += Np;
+        }
+    }
+    /* OSQP's values in CSC order, and their largest (NaN wins, as in the comparison it feeds) */
+    double mx = -INFINITY;
+    for (Py_ssize_t k = 0; k < Px.n; k++) {
+        double v = H.p[ipg[k]];
+        Px.p[k] = v;
+        if (v != v || mx != mx) mx = NAN;
+        else if (v > mx) mx = v;
+    }
+    if (Ax.held)
+        for (Py_ssize_t k = 0; k < Ax.n; k++) Ax.p[k] = Ad.p[iag[k]];
+    ret = PyFloat_FromDouble(mx);
+done:
+    if (pg_held) PyBuffer_Release(&pg);
+    if (pd_held) PyBuffer_Release(&pd);
+    if (ag_held) PyBuffer_Release(&ag);
+    arr_release(&th); arr_release(&f); arr_release(&q); arr_release(&rb); arr_release(&ulo); arr_release(&uhi);
+    arr_release(&up); arr_release(&yl); arr_release(&yh); arr_release(&H); arr_release(&g); arr_release(&l);
+    arr_release(&u); arr_release(&Ad); arr_release(&Px); arr_release(&Ax);
+    return ret;
+}
+
 static PyMethodDef methods[] = {
     {"build_qp", build_qp, METH_VARARGS, "Condensed prediction and cost of the LTV-MPC (see fleet.mpc)."},
     {"follower_model", follower_model, METH_VARARGS, "Follower model along a nominal (see fleet.controllers)."},
+    {"qp_values", qp_values, METH_VARARGS, "OSQP's values from the condensed prediction (see fleet.mpc)."},
     {"leader_model", leader_model, METH_VARARGS, "Leader model along a nominal (see fleet.controllers)."},
     {NULL, NULL, 0, NULL},
 };

@@ -42,6 +42,11 @@ _INF = 1e30  # OSQP_INFTY: bounds beyond it are infinite to OSQP
 _H_MAX = 1e10  # beyond this the KKT factorisation loses quasi-definiteness in double precision
 
 
+def _f64(a: np.ndarray | None) -> np.ndarray | None:
+    """What the C kernels take: C-contiguous float64 (None stays None)."""
+    return None if a is None else np.ascontiguousarray(a, dtype=float)
+
+
 @dataclass(frozen=True)
 class MpcSettings:
     """Sizes, weights and solver settings of one MPC (no limits: those come per step)."""
@@ -167,17 +172,17 @@ class CondensedLtvMpc:
         self._A_pattern = pattern
         # CSC order is column-major: gather flat row-major indices in that order
         cols, rows = np.nonzero(pattern.T)
-        self._A_gather = rows * self._nz + cols
+        self._A_gather = np.ascontiguousarray(rows * self._nz + cols, dtype=np.int64)
         # P: upper triangle of the move block (dense) and the slack's diagonal entry
         p_pattern = np.zeros((self._nz, self._nz), dtype=bool)
         p_pattern[:nd, :nd] = np.triu(np.ones((nd, nd), dtype=bool))
         p_pattern[nd, nd] = True
         pc, pr = np.nonzero(p_pattern.T)
-        self._P_gather = pr * self._nz + pc
+        self._P_gather = np.ascontiguousarray(pr * self._nz + pc, dtype=np.int64)
         self._P_pattern = p_pattern
         # where the move block's diagonal lands in Px (CSC order of the upper triangle)
         flat = self._P_gather
-        self._P_diag = np.array([int(np.flatnonzero(flat == a * (self._nz + 1))[0]) for a in range(nd)])
+        self._P_diag = np.array([int(np.flatnonzero(flat == a * (self._nz + 1))[0]) for a in range(nd)], dtype=np.int64)
         self._H = np.zeros((self._nz, self._nz))
         self._diag = np.diag_indices(nd)
         self._H[nd, nd] = 2.0 * s.slack_weight
@@ -193,6 +198,10 @@ class CondensedLtvMpc:
         self._theta = np.zeros((Np * nx, nd))
         self._f = np.zeros(Np * nx)
         self._kernel = kernels.build_qp if (kernels is not None and use_kernels) else None
+        self._values = kernels.qp_values if (kernels is not None and use_kernels) else None
+        self._qbar2_flat = np.ascontiguousarray(self._qbar2[:, 0])
+        self._Px = np.zeros(self._P_gather.size)
+        self._Ax = np.zeros(self._A_gather.size) if self._n_low + self._n_up else None
         self._last: tuple[np.ndarray, np.ndarray] = (np.zeros((0, 0)), np.zeros(0))
         self._solver = osqp.OSQP()
         self._solver.setup(
@@ -307,6 +316,45 @@ class CondensedLtvMpc:
             raise RuntimeError(f"dtbtrs failed with info={info}")
         return X[:, :nd], X[:, nd]
 
+    def _qp_values(self, theta, f, u_lo, u_hi, u_prev, y_lo, y_hi) -> tuple[np.ndarray, np.ndarray | None] | None:
+        """OSQP's values (Px, Ax) from the condensed (theta, f), filling H, g and the bounds;
+        None when the model is too ill-conditioned to solve."""
+        s = self.settings
+        nx, nu, Np, Nc, nd = s.nx, s.nu, s.horizon, s.control_horizon, self._nd
+        H, g, lo, hi, Ad = self._H, self._g, self._l, self._u, self._A_dense
+        if self._values is not None:  # the numpy below in one C call (it is ~15 small operations)
+            mx = self._values(
+                theta, f, self._qbar2_flat, self._rbar2, _f64(u_lo), _f64(u_hi), u_prev, nx, nu, Np, Nc,
+                s.soft_lower, _f64(y_lo), s.soft_upper, _f64(y_hi), H, g, lo, hi, Ad,
+                self._P_gather, self._P_diag, self._A_gather, self._Px, self._Ax,
+            )
+            # H is PSD, so |H_ab| <= max diag; NaN fails the comparison too
+            return (self._Px, self._Ax) if mx < _H_MAX else None
+        # cost: J = (Theta dU + f)' Qbar (Theta dU + f) + dU' Rbar dU + rho eps^2
+        qt = self._qbar2 * theta  # 2 Qbar Theta
+        Hd = H[:nd, :nd]
+        np.matmul(theta.T, qt, out=Hd)  # 2 Theta' Qbar Theta; + 2 Rbar goes onto Px below
+        np.matmul(qt.T, f, out=g[:nd])  # 2 Theta' Qbar f
+        # bounds
+        self._lo_cum[:] = u_lo - u_prev
+        self._hi_cum[:] = u_hi - u_prev
+        r0 = 2 * nd
+        f3 = f.reshape(Np, nx)
+        for j, o in enumerate(s.soft_lower):
+            Ad[r0 : r0 + Np, :nd] = theta[o::nx]
+            lo[r0 : r0 + Np] = np.maximum((y_lo[:, j] if y_lo is not None else -_INF) - f3[:, o], -_INF)
+            r0 += Np
+        for j, o in enumerate(s.soft_upper):
+            Ad[r0 : r0 + Np, :nd] = theta[o::nx]
+            hi[r0 : r0 + Np] = np.minimum((y_hi[:, j] if y_hi is not None else _INF) - f3[:, o], _INF)
+            r0 += Np
+        Px = H.ravel()[self._P_gather]
+        Px[self._P_diag] += self._rbar2
+        H[self._diag] = Px[self._P_diag]
+        if not (Px.max() < _H_MAX):  # a model this ill-conditioned (rho -> 0 in the follower's) is not worth solving
+            return None
+        return Px, (Ad.ravel()[self._A_gather] if r0 > 2 * nd else None)
+
     # ------------------------------------------------------------------ solving
     def solve(
         self,
@@ -327,7 +375,6 @@ class CondensedLtvMpc:
         """
         s = self.settings
         nx, nu, Np, Nc, nd = s.nx, s.nu, s.horizon, s.control_horizon, self._nd
-        H, g = self._H, self._g
         if self._kernel is not None:  # condense() in C, which wants C-contiguous float64
             theta, f = self._theta, self._f
             A, B, xi0, u_prev = (np.ascontiguousarray(x, dtype=float) for x in (A, B, xi0, u_prev))
@@ -335,37 +382,11 @@ class CondensedLtvMpc:
             self._kernel(A, B, c, xi0, u_prev, nx, nu, Np, Nc, theta, f)
         else:
             theta, f = self.condense(xi0, u_prev, A, B, c)
-        # cost: J = (Theta dU + f)' Qbar (Theta dU + f) + dU' Rbar dU + rho eps^2
-        qt = self._qbar2 * theta  # 2 Qbar Theta
-        Hd = H[:nd, :nd]
-        np.matmul(theta.T, qt, out=Hd)  # 2 Theta' Qbar Theta; + 2 Rbar goes onto Px below
-        np.matmul(qt.T, f, out=g[:nd])  # 2 Theta' Qbar f
-        # bounds
-        lo, hi = self._l, self._u
-        self._lo_cum[:] = u_lo - u_prev
-        self._hi_cum[:] = u_hi - u_prev
-        Ad = self._A_dense
-        r0 = 2 * nd
-        f3 = f.reshape(Np, nx)
-        for j, o in enumerate(s.soft_lower):
-            Ad[r0 : r0 + Np, :nd] = theta[o::nx]
-            lo[r0 : r0 + Np] = np.maximum((y_lo[:, j] if y_lo is not None else -_INF) - f3[:, o], -_INF)
-            r0 += Np
-        for j, o in enumerate(s.soft_upper):
-            Ad[r0 : r0 + Np, :nd] = theta[o::nx]
-            hi[r0 : r0 + Np] = np.minimum((y_hi[:, j] if y_hi is not None else _INF) - f3[:, o], _INF)
-            r0 += Np
-        # H is PSD, so |H_ab| <= max diag; NaN fails the comparison too
-        Px = H.ravel()[self._P_gather]
-        Px[self._P_diag] += self._rbar2
-        H[self._diag] = Px[self._P_diag]
-        # H is PSD, so |H_ab| <= max diag; NaN fails the comparison too
-        if not (Px.max() < _H_MAX):
-            # a model this ill-conditioned (rho -> 0 in the follower's) is not worth solving
+        vals = self._qp_values(theta, f, u_lo, u_hi, u_prev, y_lo, y_hi)
+        if vals is None:
             return self._failed("ill-conditioned model", u_prev, f)
         self._last = (theta, f)
-        Ax = Ad.ravel()[self._A_gather] if r0 > 2 * nd else None
-        ok, status, iters, t_solve, z = self._osqp(g, lo, hi, Px, Ax)
+        ok, status, iters, t_solve, z = self._osqp(self._g, self._l, self._u, *vals)
         if ok:
             du = z[:nd].reshape(Nc, nu)
             slack = max(float(z[nd]), 0.0)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 
 import numpy as np
 import pytest
@@ -377,14 +378,55 @@ def test_last_qp_is_the_condensed_problem(seed: int, use_kernels: bool) -> None:
 
 @pytest.mark.parametrize("seed", range(4))
 def test_kernel_and_numpy_paths_agree(seed: int) -> None:
-    """The compiled condensing (fleet._kernels.build_qp) equals the numpy reference."""
+    """The compiled condensing and QP values (fleet._kernels.build_qp, qp_values) equal the
+    numpy reference."""
     inst = make_instance(seed, soft=True, affine=seed % 2 == 0, frozen=seed >= 2)
     m_k, r_k = solve_module(inst, use_kernels=True, **TIGHT)
     m_n, r_n = solve_module(inst, use_kernels=False, **TIGHT)
-    qk, qn = m_k.last_qp(), m_n.last_qp()
-    for a, b in ((qk.theta, qn.theta), (qk.f, qn.f), (qk.P, qn.P), (qk.q, qn.q), (qk.A, qn.A), (qk.l, qn.l)):
-        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12 * max(1.0, np.abs(b[np.isfinite(b)]).max()))
+    _assert_same_qp(m_k.last_qp(), m_n.last_qp())
     np.testing.assert_allclose(r_k.du, r_n.du, atol=1e-7)
+
+
+def _assert_same_qp(qk, qn) -> None:
+    for a, b in ((qk.theta, qn.theta), (qk.f, qn.f), (qk.P, qn.P), (qk.q, qn.q), (qk.A, qn.A), (qk.l, qn.l), (qk.u, qn.u)):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12 * max(1.0, np.abs(b[np.isfinite(b)]).max()))
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_kernel_and_numpy_agree_with_soft_bounds_on_both_sides(seed: int) -> None:
+    """Two soft lower outputs (one without a bound given: -inf) and a soft upper one, a bound
+    row with a NaN-free finite value and one beyond OSQP's infinity: the same rows, bounds,
+    values and solution from qp_values as from the numpy reference."""
+    inst = make_instance(seed, soft=False)
+    s = dataclasses.replace(inst.settings, soft_lower=(0, 2), soft_upper=(1,), **TIGHT)
+    rng = np.random.default_rng(100 + seed)
+    y_lo = np.column_stack([rng.uniform(-1.0, 1.0, NP), np.full(NP, -1e40)])  # column 2: below -inf
+    y_hi = rng.uniform(0.5, 2.0, (NP, 1))
+    y_hi[3] = 1e40  # above OSQP's infinity: clipped to it
+    got = []
+    for k in (True, False):
+        mpc = CondensedLtvMpc(s, use_kernels=k)
+        res = mpc.solve(inst.xi0, inst.u_prev, inst.A, inst.B, inst.u_lo, inst.u_hi, c=inst.c, y_lo=y_lo, y_hi=y_hi)
+        got.append((mpc.last_qp(), res))
+    (qk, rk), (qn, rn) = got
+    _assert_same_qp(qk, qn)
+    assert qk.u[2 * NC * NU + 2 * NP + 3] == 1e30 and qk.l[2 * NC * NU + NP] == -1e30
+    assert rk.ok and rn.ok
+    np.testing.assert_allclose(rk.du, rn.du, atol=1e-6)
+
+
+@pytest.mark.parametrize("use_kernels", [True, False], ids=["kernel", "numpy"])
+@pytest.mark.parametrize("bad", ["huge", "nan"])
+def test_an_ill_conditioned_or_nan_model_is_refused_not_solved(use_kernels: bool, bad: str) -> None:
+    """A model whose H would exceed what OSQP factorises (or holds a NaN) is refused by both
+    paths with the same status, holding u~(k-1)."""
+    inst = make_instance(0, soft=True)
+    B = np.array(inst.B)
+    B[5, 0, 0] = 1e8 if bad == "huge" else math.nan
+    mpc = CondensedLtvMpc(inst.settings, use_kernels=use_kernels)
+    res = mpc.solve(inst.xi0, inst.u_prev, inst.A, B, inst.u_lo, inst.u_hi, c=inst.c, y_lo=inst.y_lo)
+    assert not res.ok and res.status == "ill-conditioned model"
+    assert np.all(res.du == 0.0)
 
 
 @pytest.mark.parametrize("seed", range(6))
