@@ -198,7 +198,8 @@ class CondensedLtvMpc:
         self._theta = np.zeros((Np * nx, nd))
         self._f = np.zeros(Np * nx)
         self._kernel = kernels.build_qp if (kernels is not None and use_kernels) else None
-        self._values = kernels.qp_values if (kernels is not None and use_kernels) else None
+        # (getattr: a module built before qp_values existed leaves this part to numpy)
+        self._values = getattr(kernels, "qp_values", None) if (kernels is not None and use_kernels) else None
         self._qbar2_flat = np.ascontiguousarray(self._qbar2[:, 0])
         self._Px = np.zeros(self._P_gather.size)
         self._Ax = np.zeros(self._A_gather.size) if self._n_low + self._n_up else None
