@@ -582,7 +582,8 @@ def render(s: dict) -> str:
                          fe.get("rho_m"), fe.get("psi_rad")])
     lines = [table(["phase", "robot", "parent", "settle_s", "final e_rho", "final e_psi"], rows)]
     j = s["joined"]
-    lines.append(f"joined: {j['id']} started {j['started_s']:.1f} s, settled {j['settle_s']} s into the placement")
+    settled = "never settled" if j["settle_s"] is None else f"settled {j['settle_s']:.1f} s"
+    lines.append(f"joined: {j['id']} started {j['started_s']:.1f} s, {settled} into the placement")
     sent = s["commands_sent"]
     lines.append("commands sent: " + "; ".join(f"{rid}: " + ", ".join(f"{k} x{v}" for k, v in sorted(c.items())) for rid, c in sorted(sent.items())))
     lat = s["pose_latency_us"]
