@@ -27,13 +27,13 @@ import zenoh
 
 from agents.as_placed_report import write_report
 from agents.console import Parser, error
+from agents.zenoh_cfg import add_zenoh_flags, open_session
 from fleet.as_placed import DEFAULT_TOL_M, PlacementWatch, targets
+from fleet.errors import PlanningError, TcrError
 from fleet.formation import Slot as GeoSlot
 from fleet.formation import desired_pose
-from agents.zenoh_cfg import add_zenoh_flags, open_session
-from fleet.errors import TcrError
 from fleet.paths import arc_length_of
-from fleet.planning import build_path, plan_from_scenario_leader
+from fleet.planning import approach_path, build_path, plan_from_scenario_leader
 from fleet.scenario import Scenario, parse_scenario
 from protocols import codec, keys
 from protocols import messages as m
@@ -78,6 +78,15 @@ class Formation:
     slots: dict[str, tuple[str, m.Slot]]  # follower -> (parent, slot)
     phase: str  # "place", "recover", "join"
     joined: list[str] = field(default_factory=list)
+    # newcomers driving into a slot of the standing formation on their own plan: robot ->
+    # (its slot, where that slot is, give up waiting for the arrival at this monotonic time)
+    approaching: dict[str, tuple[m.Slot, tuple[float, float, float], float]] = field(default_factory=dict)
+    refused: dict[str, str] = field(default_factory=dict)  # newcomers that cannot join: why
+
+
+# a newcomer on its own approach plan has arrived when it is this close to its slot and stopped
+ARRIVED_M, STOPPED_MPS = 0.03, 0.01
+POSE_WAIT_S = 5.0  # how long a join waits for the newcomer's (or the leader's) first pose
 
 
 class Supervisor:
@@ -123,6 +132,7 @@ class Supervisor:
             for verb in ("place", "recover", "stop", "estop", "resume", "status")
         ]
         self._joins: list[str] = []
+        self._pose_wait: dict[str, float] = {}  # joins waiting for a first pose: since when
         self._stop = threading.Event()
         self.report_dir = default_report_dir()
         self.placed_tol_m, self.placed_hold_s = DEFAULT_TOL_M, 3.0
@@ -277,6 +287,9 @@ class Supervisor:
             slot = m.Slot(rho_m=last.rho_m + self.join_spacing_m, psi_rad=last.psi_rad, beta_rad=last.beta_rad)
         else:
             slot = m.Slot(rho_m=self.join_spacing_m, psi_rad=math.pi, beta_rad=0.0)
+        if self._leader_standing(f):
+            self._approach(rid, f, slot)
+            return
         f.slots[rid] = (f.leader, slot)
         f.joined.append(rid)
         with self._lock:
@@ -288,6 +301,79 @@ class Supervisor:
         self.send(rid, m.AssignFollower(cmd_id=self._next_cmd(), parent_id=f.leader, slot=slot), "join")
         self._plan_id += 1
         self.send(f.leader, m.ReplacePlan(cmd_id=self._next_cmd(), plan=self._join_plan(f)), "join")
+
+    def _leader_standing(self, f: Formation) -> bool:
+        """The leader is at the end of its path and stopped: re-planning it cannot bring a
+        newcomer in, since a plan would have to move the formation the cones stand in."""
+        ld = f.scenario.leader
+        with self._lock:
+            p = self.poses.get(f.leader)
+        if p is None:
+            return False
+        path = build_path(tuple(ld.pose), ld.path)
+        return arc_length_of(path, p.x_m, p.y_m) >= path.length_m - ARRIVED_M and abs(p.v_mps) < STOPPED_MPS
+
+    def _approach(self, rid: str, f: Formation, slot: m.Slot) -> None:
+        """Join a standing formation: the newcomer drives into its slot on a plan of its own
+        (a lane change along the slot's heading, at the join speed) and becomes a follower once
+        it has arrived (_finish_approaches). Nobody in the formation receives anything. A
+        newcomer that cannot get there that way (not behind its slot, facing elsewhere, too
+        close sideways) is refused with the reason, and stays idle."""
+        now = time.monotonic()
+        with self._lock:
+            lp, np_ = self.poses.get(f.leader), self.poses.get(rid)
+        if np_ is None:
+            waited = self._pose_wait.setdefault(rid, now)
+            if now - waited < POSE_WAIT_S:
+                with self._lock:
+                    self._joins.append(rid)  # again on the next pass, once its pose is here
+                return
+            self._refuse(f, rid, f"no pose from it within {POSE_WAIT_S:g} s")
+            return
+        self._pose_wait.pop(rid, None)
+        goal = desired_pose((lp.x_m, lp.y_m, lp.theta_rad), GeoSlot(slot.rho_m, slot.psi_rad, slot.beta_rad))
+        sc = f.scenario
+        speed = plan_from_scenario_leader(sc.leader, self._plan_id).speed
+        cruise = speed.cruise_mps * self.join_speed_factor
+        kappa = 0.5 * min(abs(w) for w in sc.limits.omega_radps) / cruise  # half the turn rate at cruise
+        try:
+            path = approach_path((np_.x_m, np_.y_m, np_.theta_rad), goal, kappa)
+        except PlanningError as err:
+            self._refuse(f, rid, str(err))
+            return
+        self._plan_id += 1
+        plan = m.Plan(plan_id=self._plan_id, start_pose=(np_.x_m, np_.y_m, goal[2]), path=path,
+                      speed=msgspec.structs.replace(speed, cruise_mps=cruise))
+        # the plan's duration, twice, and 30 s more: then it becomes a follower wherever it is
+        give_up = now + 2.0 * (path.length_m + abs(path.offset_m)) / cruise + 30.0
+        f.slots[rid] = (f.leader, slot)
+        f.joined.append(rid)
+        f.approaching[rid] = (slot, goal, give_up)
+        f.refused.pop(rid, None)  # refused before (from another pose), restarted, and fits now
+        print(f"{PROG}: {rid} joins the standing formation: it drives {path.length_m:.2f} m ahead, "
+              f"{path.offset_m:+.2f} m to the side into its slot, then follows {f.leader}", file=sys.stderr, flush=True)
+        self.send(rid, m.AssignLeader(cmd_id=self._next_cmd(), plan=plan), "join")
+
+    def _refuse(self, f: Formation, rid: str, why: str) -> None:
+        f.refused[rid] = why
+        print(f"{PROG}: {rid} cannot join the standing formation: {why}; it stays idle (place again to include it)",
+              file=sys.stderr, flush=True)
+
+    def _finish_approaches(self) -> None:
+        """A newcomer that has arrived at its slot (or ran out of time) becomes a follower."""
+        f = self.formation
+        if f is None or not f.approaching:
+            return
+        now = time.monotonic()
+        for rid, (slot, goal, give_up) in list(f.approaching.items()):
+            with self._lock:
+                p = self.poses.get(rid)
+            arrived = p is not None and math.hypot(p.x_m - goal[0], p.y_m - goal[1]) <= ARRIVED_M and abs(p.v_mps) < STOPPED_MPS
+            if arrived or now >= give_up:
+                del f.approaching[rid]
+                if not arrived:
+                    print(f"{PROG}: {rid} did not reach its slot in time; it follows {f.leader} from where it is", file=sys.stderr, flush=True)
+                self.send(rid, m.AssignFollower(cmd_id=self._next_cmd(), parent_id=f.leader, slot=slot), "join")
 
     def _join_plan(self, f: Formation) -> m.Plan:
         """The rest of the leader's path, resumed from where it is, at a speed a newcomer can
@@ -328,6 +414,8 @@ class Supervisor:
                     "scenario": f.scenario.name if f.scenario else "(rebuilt from the robots' statuses)", "phase": f.phase, "leader": f.leader,
                     "followers": {r: {"parent": p, "rho_m": s.rho_m, "psi_rad": s.psi_rad, "beta_rad": s.beta_rad} for r, (p, s) in f.slots.items()},
                     "joined": list(f.joined),
+                    "approaching": sorted(f.approaching),
+                    "refused": dict(f.refused),
                 },
                 "robots": {rid: msgspec.to_builtins(st) for rid, st in self.status.items()},
                 "commands_sent": {rid: dict(c) for rid, c in self.sent.items()},
@@ -380,6 +468,7 @@ class Supervisor:
                 joins, self._joins = self._joins, []
             for rid in joins:
                 self.join(rid)
+            self._finish_approaches()
             self._watch_placement()
             if self.lockstep and self.formation is not None and self.formation.scenario is not None:
                 if not self.ticking:

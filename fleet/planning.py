@@ -6,6 +6,9 @@ plan message into the reference a leader tracks.
 
 from __future__ import annotations
 
+import math
+
+from fleet.errors import PlanningError
 from fleet.paths import LinePath, Path, PolylinePath, QuinticLaneChange, SubPath
 from fleet.reference import ReferenceTrajectory
 from fleet.scenario import (
@@ -136,3 +139,41 @@ def plan_from_scenario_leader(leader: Leader, plan_id: int = 0) -> wire.Plan:
         speed=speed,
         start_delay_s=leader.start_s,
     )
+
+
+# the largest |y''| of the quintic lane change y = h s(x / L): 10 / sqrt(3) h / L^2
+_QUINTIC_PEAK = 10.0 / math.sqrt(3.0)
+
+
+def approach_path(
+    start: tuple[float, float, float],
+    goal: tuple[float, float, float],
+    max_curvature_per_m: float,
+    max_heading_error_rad: float = 0.5,
+    min_length_m: float = 0.5,
+) -> wire.QuinticPath:
+    """A robot's own drive into a slot of a formation that stands still: a quintic lane change
+    along the goal heading, from `start`'s position to `goal` (the plan's start pose is then
+    (start x, start y, goal heading)). It needs the robot behind its slot, facing roughly its
+    way, with room to move sideways within `max_curvature_per_m`; otherwise PlanningError says
+    which of the three fails, with the numbers."""
+    x0, y0, th0 = start
+    xg, yg, thg = goal
+    dx, dy = xg - x0, yg - y0
+    c, s = math.cos(thg), math.sin(thg)
+    ahead, left = dx * c + dy * s, -dx * s + dy * c
+    dth = math.atan2(math.sin(th0 - thg), math.cos(th0 - thg))
+    if abs(dth) > max_heading_error_rad:
+        raise PlanningError(
+            f"heading: {math.degrees(th0):.0f} deg differs from its slot's {math.degrees(thg):.0f} deg by more than "
+            f"{math.degrees(max_heading_error_rad):.0f} deg (it must face the formation's way)"
+        )
+    if ahead < min_length_m:
+        raise PlanningError(f"position: its slot is {ahead:.2f} m ahead of it, at least {min_length_m:g} m needed (it must start behind its slot)")
+    need = math.sqrt(_QUINTIC_PEAK * abs(left) / max_curvature_per_m) if max_curvature_per_m > 0 else math.inf
+    if ahead < need:
+        raise PlanningError(
+            f"position: {abs(left):.2f} m to the side over {ahead:.2f} m ahead turns tighter than the limits allow "
+            f"(needs {need:.2f} m ahead)"
+        )
+    return wire.QuinticPath(length_m=ahead, offset_m=left)

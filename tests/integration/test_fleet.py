@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import math
 import os
 import signal
 from pathlib import Path
@@ -200,3 +201,44 @@ def test_garbage_on_every_agent_key_is_counted_and_dropped(fleet: LoopbackFleet)
     until("tcr-2 still following", lambda: fleet.robot("tcr-2").get("mode") == "follower", 5.0)
     assert fleet.robot("tcr-2")["commands_received"] == {"AssignFollower": 1}
     assert all(p.poll() is None for p in fleet.procs.values())
+
+
+def test_a_join_after_the_placement_drives_the_newcomer_into_its_slot_and_nobody_else_moves(lockstep_fleet: LoopbackFleet) -> None:
+    """Once the formation stands (the placement complete), re-planning the leader could only
+    move the cones: the newcomer drives into its slot on a plan of its own and then follows.
+    The leader and the followers receive nothing; a newcomer facing the wrong way is refused
+    and receives nothing either."""
+    f = lockstep_fleet
+    f.up(CASE1, "demo-place")
+    assert f.ask("place", m.PlaceRequest(scenario_toml=scenario_text("demo-place"))).ok
+    until("the placement complete", lambda: ((f.status().get("as_placed") or {}).get("completed_s")) is not None, 120.0, 0.2)
+    leader = f.last_pose("tcr-1")
+    # demo-place's slots: rho 1 and 2 at psi = pi + 0.6, so the next one is rho 3
+    a = math.pi + 0.6 + leader.theta_rad
+    goal = (leader.x_m + 3.0 * math.cos(a), leader.y_m + 3.0 * math.sin(a), leader.theta_rad)
+    start = (goal[0] - 3.0, goal[1] + 0.3, goal[2] + 0.1)
+    f.agent("tcr-4", "demo-place", f"--pose={start[0]:.3f},{start[1]:.3f},{start[2]:.3f}")
+    until("tcr-4 on its way", lambda: "tcr-4" in (f.status().get("formation") or {}).get("approaching", []), 30.0)
+    until("tcr-4 following", lambda: f.robot("tcr-4").get("mode") == "follower", 60.0)
+    at = f.status()["tick"]
+    until("100 ticks more", lambda: f.status()["tick"] >= at + 100, 30.0)
+    p = f.last_pose("tcr-4")
+    assert math.hypot(p.x_m - goal[0], p.y_m - goal[1]) < 0.03, (p, goal)
+    assert abs(p.theta_rad - goal[2]) < 0.05
+    e = f.robot("tcr-4")["error"]
+    assert abs(e[0]) < 0.03 and abs(e[1]) * 3.0 < 0.03, e
+    # the leader stood still throughout
+    now = f.last_pose("tcr-1")
+    assert math.hypot(now.x_m - leader.x_m, now.y_m - leader.y_m) < 1e-3
+    # facing backwards, behind its slot: refused with the reason, and sent nothing
+    f.agent("tcr-5", "demo-place", f"--pose={start[0] - 2:.3f},{start[1]:.3f},{math.pi:.3f}")
+    until("tcr-5 refused", lambda: "tcr-5" in (f.status().get("formation") or {}).get("refused", {}), 30.0)
+    st = f.status()
+    assert "heading" in st["formation"]["refused"]["tcr-5"]
+    sent = st["commands_sent"]
+    assert sent["tcr-1"] == {"place/AssignLeader": 1}
+    assert sent["tcr-2"] == {"place/AssignFollower": 1}
+    assert sent["tcr-3"] == {"place/AssignFollower": 1}
+    assert sent["tcr-4"] == {"join/AssignLeader": 1, "join/AssignFollower": 1}
+    assert "tcr-5" not in sent
+    assert f.robot("tcr-5").get("mode") == "idle"
