@@ -32,6 +32,7 @@ from fleet.as_placed import DEFAULT_TOL_M, PlacementWatch, targets
 from fleet.errors import PlanningError, TcrError
 from fleet.formation import Slot as GeoSlot
 from fleet.formation import desired_pose
+from fleet.paths import Path as PlanarPath
 from fleet.paths import arc_length_of
 from fleet.planning import approach_path, build_path, plan_from_scenario_leader
 from fleet.scenario import Scenario, parse_scenario
@@ -82,6 +83,9 @@ class Formation:
     # (its slot, where that slot is, give up waiting for the arrival at this monotonic time)
     approaching: dict[str, tuple[m.Slot, tuple[float, float, float], float]] = field(default_factory=dict)
     refused: dict[str, str] = field(default_factory=dict)  # newcomers that cannot join: why
+    # newcomers too far behind to catch their slot before the leader stops: they wait, then drive in
+    deferred: dict[str, m.Slot] = field(default_factory=dict)
+    leader_start: tuple[float, float, float] | None = None  # where the leader's plan starts (recovery: its pose)
 
 
 # a newcomer on its own approach plan has arrived when it is this close to its slot and stopped
@@ -264,6 +268,7 @@ class Supervisor:
                 p = self.poses.get(sc.leader.id)
             if p is not None:
                 plan = msgspec.structs.replace(plan, start_pose=(p.x_m, p.y_m, p.theta_rad))
+        self.formation.leader_start = tuple(float(a) for a in plan.start_pose)  # type: ignore[assignment]
         self.send(sc.leader.id, m.AssignLeader(cmd_id=self._next_cmd(), plan=plan), phase)
         with self._lock:
             if phase == "place":
@@ -287,8 +292,12 @@ class Supervisor:
             slot = m.Slot(rho_m=last.rho_m + self.join_spacing_m, psi_rad=last.psi_rad, beta_rad=last.beta_rad)
         else:
             slot = m.Slot(rho_m=self.join_spacing_m, psi_rad=math.pi, beta_rad=0.0)
+        if self._await_pose(rid):
+            return  # again on the next pass: where the newcomer is decides how it joins
         if self._leader_standing(f):
             self._approach(rid, f, slot)
+            return
+        if self._too_late(rid, f, slot):
             return
         f.slots[rid] = (f.leader, slot)
         f.joined.append(rid)
@@ -302,16 +311,64 @@ class Supervisor:
         self._plan_id += 1
         self.send(f.leader, m.ReplacePlan(cmd_id=self._next_cmd(), plan=self._join_plan(f)), "join")
 
+    def _await_pose(self, rid: str) -> bool:
+        """True while a newcomer's first pose has not arrived (its liveliness token comes
+        first) and it has been waited for less than POSE_WAIT_S: the join is queued again."""
+        with self._lock:
+            known = rid in self.poses
+        now = time.monotonic()
+        if known or now - self._pose_wait.setdefault(rid, now) >= POSE_WAIT_S:
+            self._pose_wait.pop(rid, None)
+            return False
+        with self._lock:
+            self._joins.append(rid)
+        return True
+
+    def _leader_path(self, f: Formation) -> PlanarPath:
+        ld = f.scenario.leader
+        return build_path(f.leader_start or tuple(ld.pose), ld.path)
+
     def _leader_standing(self, f: Formation) -> bool:
         """The leader is at the end of its path and stopped: re-planning it cannot bring a
         newcomer in, since a plan would have to move the formation the cones stand in."""
-        ld = f.scenario.leader
         with self._lock:
             p = self.poses.get(f.leader)
         if p is None:
             return False
-        path = build_path(tuple(ld.pose), ld.path)
+        path = self._leader_path(f)
         return arc_length_of(path, p.x_m, p.y_m) >= path.length_m - ARRIVED_M and abs(p.v_mps) < STOPPED_MPS
+
+    def _too_late(self, rid: str, f: Formation, slot: m.Slot) -> bool:
+        """True when the newcomer is deferred: so far from where its slot will be when the
+        leader stops that, driving at half its top speed while the leader covers the rest of
+        its path at the join speed, it would not get there. Following a leader that has
+        stopped leaves a newcomer off its slot; it waits instead, and drives in once the
+        formation stands (_start_deferred). Without poses yet it joins as usual."""
+        with self._lock:
+            lp, np_ = self.poses.get(f.leader), self.poses.get(rid)
+        if lp is None or np_ is None:
+            return False
+        path = self._leader_path(f)
+        s_left = max(0.0, path.length_m - arc_length_of(path, lp.x_m, lp.y_m))
+        x, y, h, _ = path.sample([path.length_m])
+        end = desired_pose((float(x[0]), float(y[0]), float(h[0])), GeoSlot(slot.rho_m, slot.psi_rad, slot.beta_rad))
+        far = math.hypot(end[0] - np_.x_m, end[1] - np_.y_m)
+        cruise = plan_from_scenario_leader(f.scenario.leader).speed.cruise_mps * self.join_speed_factor
+        reach = 0.5 * f.scenario.limits.v_mps[1] * s_left / cruise
+        if reach >= far:
+            return False
+        f.deferred[rid] = slot
+        print(f"{PROG}: {rid} is {far:.1f} m from where its slot will be and the leader has {s_left:.1f} m left: "
+              f"it waits and drives in once the formation stands", file=sys.stderr, flush=True)
+        return True
+
+    def _start_deferred(self) -> None:
+        f = self.formation
+        if f is None or not f.deferred or not self._leader_standing(f):
+            return
+        for rid, slot in list(f.deferred.items()):
+            del f.deferred[rid]
+            self._approach(rid, f, slot)
 
     def _approach(self, rid: str, f: Formation, slot: m.Slot) -> None:
         """Join a standing formation: the newcomer drives into its slot on a plan of its own
@@ -323,14 +380,8 @@ class Supervisor:
         with self._lock:
             lp, np_ = self.poses.get(f.leader), self.poses.get(rid)
         if np_ is None:
-            waited = self._pose_wait.setdefault(rid, now)
-            if now - waited < POSE_WAIT_S:
-                with self._lock:
-                    self._joins.append(rid)  # again on the next pass, once its pose is here
-                return
             self._refuse(f, rid, f"no pose from it within {POSE_WAIT_S:g} s")
             return
-        self._pose_wait.pop(rid, None)
         goal = desired_pose((lp.x_m, lp.y_m, lp.theta_rad), GeoSlot(slot.rho_m, slot.psi_rad, slot.beta_rad))
         sc = f.scenario
         speed = plan_from_scenario_leader(sc.leader, self._plan_id).speed
@@ -378,13 +429,14 @@ class Supervisor:
     def _join_plan(self, f: Formation) -> m.Plan:
         """The rest of the leader's path, resumed from where it is, at a speed a newcomer can
         catch up with (cruise x join_speed_factor)."""
-        ld = f.scenario.leader
-        plan = plan_from_scenario_leader(ld, self._plan_id)
+        plan = plan_from_scenario_leader(f.scenario.leader, self._plan_id)
+        if f.leader_start is not None:  # a recovery's path starts where the leader was
+            plan = msgspec.structs.replace(plan, start_pose=f.leader_start)
         with self._lock:
             p = self.poses.get(f.leader)
         s_now = 0.0
         if p is not None:
-            s_now = arc_length_of(build_path(tuple(ld.pose), ld.path), p.x_m, p.y_m)
+            s_now = arc_length_of(self._leader_path(f), p.x_m, p.y_m)
         speed = plan.speed
         slow = msgspec.structs.replace(speed, cruise_mps=speed.cruise_mps * self.join_speed_factor)
         return msgspec.structs.replace(plan, plan_id=self._plan_id, speed=slow, start_delay_s=0.0, start_at_m=s_now)
@@ -415,6 +467,7 @@ class Supervisor:
                     "followers": {r: {"parent": p, "rho_m": s.rho_m, "psi_rad": s.psi_rad, "beta_rad": s.beta_rad} for r, (p, s) in f.slots.items()},
                     "joined": list(f.joined),
                     "approaching": sorted(f.approaching),
+                    "deferred": sorted(f.deferred),
                     "refused": dict(f.refused),
                 },
                 "robots": {rid: msgspec.to_builtins(st) for rid, st in self.status.items()},
@@ -468,6 +521,7 @@ class Supervisor:
                 joins, self._joins = self._joins, []
             for rid in joins:
                 self.join(rid)
+            self._start_deferred()
             self._finish_approaches()
             self._watch_placement()
             if self.lockstep and self.formation is not None and self.formation.scenario is not None:

@@ -77,6 +77,30 @@ def test_join_mid_placement_replans_the_leader_only(fleet: LoopbackFleet) -> Non
     assert robots["tcr-3"]["commands_received"] == {"AssignFollower": 1}
 
 
+
+def test_a_join_too_late_to_catch_up_waits_and_drives_in_once_the_formation_stands(fleet: LoopbackFleet) -> None:
+    """A newcomer 3.5 m from where its slot will be, with 2 m of the leader's path left, cannot
+    catch that slot before the leader stops (following a stopped leader leaves it off its slot):
+    it is deferred, gets nothing until the formation stands, then drives in on its own plan.
+    The leader's plan is not touched; the followers receive nothing."""
+    fleet.up(CASE1, "demo-place")
+    assert fleet.ask("place", m.PlaceRequest(scenario_toml=scenario_text("demo-place"))).ok
+    until("the leader 2 m before its end", lambda: (p := fleet.last_pose("tcr-1")) is not None and p.x_m > 10.3, 60.0)
+    fleet.agent("tcr-4", "demo-place", "--pose=6.3,0,0")
+    until("tcr-4 deferred", lambda: "tcr-4" in (fleet.status().get("formation") or {}).get("deferred", []), 20.0)
+    assert "tcr-4" not in fleet.status()["commands_sent"]
+    until("tcr-4 on its way", lambda: "tcr-4" in (fleet.status().get("formation") or {}).get("approaching", []), 30.0)
+    until("tcr-4 following", lambda: fleet.robot("tcr-4").get("mode") == "follower", 60.0)
+    until("everyone settled, newcomer included", lambda: settled(fleet, ["tcr-2", "tcr-3", "tcr-4"]), 30.0, 0.25)
+    lp, p = fleet.last_pose("tcr-1"), fleet.last_pose("tcr-4")
+    a = math.pi + 0.6 + lp.theta_rad  # demo-place's next slot: rho 3 at psi = pi + 0.6
+    assert math.hypot(p.x_m - (lp.x_m + 3.0 * math.cos(a)), p.y_m - (lp.y_m + 3.0 * math.sin(a))) < 0.03
+    sent = fleet.status()["commands_sent"]
+    assert sent["tcr-1"] == {"place/AssignLeader": 1}
+    assert sent["tcr-2"] == {"place/AssignFollower": 1}
+    assert sent["tcr-3"] == {"place/AssignFollower": 1}
+    assert sent["tcr-4"] == {"join/AssignLeader": 1, "join/AssignFollower": 1}
+
 def test_recovery_reforms_a_column(fleet: LoopbackFleet) -> None:
     fleet.up(CASE1, "paper-case1-corrected")
     assert fleet.ask("place", m.PlaceRequest(scenario_toml=scenario_text("paper-case1-corrected"))).ok
@@ -169,7 +193,9 @@ def test_lockstep_join_replans_the_leader_only_and_the_newcomer_steps_every_tick
     f.up(CASE1, "demo-place")
     assert f.ask("place", m.PlaceRequest(scenario_toml=scenario_text("demo-place"))).ok
     until("the leader moving", lambda: (p := f.last_pose("tcr-1")) is not None and p.x_m > 0.3, 60.0, 0.05)
-    f.agent("tcr-4", "demo-place", "--pose=-3,0,0")
+    # near the end of the taper: re-planning brings it in unless the leader is within ~1.5 m of
+    # its end when the newcomer's first pose arrives (then it waits and drives in on its own)
+    f.agent("tcr-4", "demo-place", "--pose=8,0,0")
     until("tcr-4 joined", lambda: "tcr-4" in (f.status().get("formation") or {}).get("joined", []), 30.0)
     until("tcr-4 following", lambda: f.robot("tcr-4").get("mode") == "follower", 30.0)
     joined_at = f.status()["tick"]
@@ -177,8 +203,12 @@ def test_lockstep_join_replans_the_leader_only_and_the_newcomer_steps_every_tick
     sent = f.status()["commands_sent"]
     assert sent["tcr-2"] == {"place/AssignFollower": 1}
     assert sent["tcr-3"] == {"place/AssignFollower": 1}
-    assert sent["tcr-1"] == {"place/AssignLeader": 1, "join/ReplacePlan": 1}
-    assert sent["tcr-4"] == {"join/AssignFollower": 1}
+    if "join/AssignLeader" in sent["tcr-4"]:  # it joined the standing formation on its own plan
+        assert sent["tcr-1"] == {"place/AssignLeader": 1}
+        assert sent["tcr-4"] == {"join/AssignLeader": 1, "join/AssignFollower": 1}
+    else:
+        assert sent["tcr-1"] == {"place/AssignLeader": 1, "join/ReplacePlan": 1}
+        assert sent["tcr-4"] == {"join/AssignFollower": 1}
     with f._lock:
         ticks = [p.tick for p in f.poses["tcr-4"] if p.tick >= 0]
     assert ticks == list(range(ticks[0], ticks[-1] + 1)), "the newcomer skipped or repeated a tick"
