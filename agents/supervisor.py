@@ -368,7 +368,12 @@ class Supervisor:
             return
         for rid, slot in list(f.deferred.items()):
             del f.deferred[rid]
-            self._approach(rid, f, slot)
+            with self._lock:
+                alive = rid in self.alive
+            if alive:
+                self._approach(rid, f, slot)
+            else:
+                print(f"{PROG}: {rid} left while it waited to join; nothing sent", file=sys.stderr, flush=True)
 
     def _approach(self, rid: str, f: Formation, slot: m.Slot) -> None:
         """Join a standing formation: the newcomer drives into its slot on a plan of its own
