@@ -112,7 +112,11 @@ def test_a_recorded_lockstep_run_gives_the_figures_data_of_tcr_sim(lockstep_flee
     rec = recorder(f, "recorder", path)
     assert f.ask("place", m.PlaceRequest(scenario_toml=scenario_text("paper-case1-corrected"))).ok
     n = 120
-    until(f"tick {n}", lambda: f.status().get("tick", -1) >= n + 1, 60.0, 0.1)
+    # every robot's pose of tick n + 1 seen here, and 20 ticks more stepped: the recorder, a
+    # process of its own, has had those poses in flight for 20 round trips before it is stopped
+    # (stopped at tick n + 1 itself, it once missed the last tick's poses)
+    until(f"poses of tick {n + 1}", lambda: all((p := f.last_pose(r)) is not None and p.tick >= n + 1 for r in ("tcr-1", "tcr-2", "tcr-3")), 60.0, 0.05)
+    until(f"tick {n + 21}", lambda: f.status().get("tick", -1) >= n + 21, 60.0, 0.05)
     rec.send_signal(signal.SIGINT)
     assert rec.wait(timeout=20) == 0
     sc = load_scenario("paper-case1-corrected")
