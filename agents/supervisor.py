@@ -90,7 +90,7 @@ class Formation:
 
 # a newcomer on its own approach plan has arrived when it is this close to its slot and stopped
 ARRIVED_M, STOPPED_MPS = 0.03, 0.01
-POSE_WAIT_S = 5.0  # how long a join waits for the newcomer's (or the leader's) first pose
+POSE_WAIT_S = 5.0  # how long a join waits for the newcomer's first pose
 
 
 class Supervisor:
