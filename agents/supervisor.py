@@ -86,6 +86,7 @@ class Formation:
     # newcomers too far behind to catch their slot before the leader stops: they wait, then drive in
     deferred: dict[str, m.Slot] = field(default_factory=dict)
     leader_start: tuple[float, float, float] | None = None  # where the leader's plan starts (recovery: its pose)
+    leader_path: PlanarPath | None = None  # its path from there, built once (joins measure along it)
 
 
 # a newcomer on its own approach plan has arrived when it is this close to its slot and stopped
@@ -304,7 +305,7 @@ class Supervisor:
         with self._lock:
             w = self.watch
             if w is not None and f.leader in self._targets:  # the newcomer's cone joins the record
-                tgt = desired_pose(self._targets[f.leader], GeoSlot(slot.rho_m, slot.psi_rad, slot.beta_rad))
+                tgt = self._slot_pose(self._targets[f.leader], slot)
                 self._targets[rid] = tgt
                 w.add_cone(rid, "follower", tgt)
         self.send(rid, m.AssignFollower(cmd_id=self._next_cmd(), parent_id=f.leader, slot=slot), "join")
@@ -325,8 +326,18 @@ class Supervisor:
         return True
 
     def _leader_path(self, f: Formation) -> PlanarPath:
-        ld = f.scenario.leader
-        return build_path(f.leader_start or tuple(ld.pose), ld.path)
+        if f.leader_path is None:
+            ld = f.scenario.leader
+            f.leader_path = build_path(f.leader_start or tuple(ld.pose), ld.path)
+        return f.leader_path
+
+    def _join_cruise(self, f: Formation) -> float:
+        """The speed of a join: the leader's cruise x join_speed_factor."""
+        return plan_from_scenario_leader(f.scenario.leader).speed.cruise_mps * self.join_speed_factor
+
+    @staticmethod
+    def _slot_pose(leader: tuple[float, float, float], slot: m.Slot) -> tuple[float, float, float]:
+        return desired_pose(leader, GeoSlot(slot.rho_m, slot.psi_rad, slot.beta_rad))
 
     def _leader_standing(self, f: Formation) -> bool:
         """The leader is at the end of its path and stopped: re-planning it cannot bring a
@@ -351,10 +362,9 @@ class Supervisor:
         path = self._leader_path(f)
         s_left = max(0.0, path.length_m - arc_length_of(path, lp.x_m, lp.y_m))
         x, y, h, _ = path.sample([path.length_m])
-        end = desired_pose((float(x[0]), float(y[0]), float(h[0])), GeoSlot(slot.rho_m, slot.psi_rad, slot.beta_rad))
+        end = self._slot_pose((float(x[0]), float(y[0]), float(h[0])), slot)
         far = math.hypot(end[0] - np_.x_m, end[1] - np_.y_m)
-        cruise = plan_from_scenario_leader(f.scenario.leader).speed.cruise_mps * self.join_speed_factor
-        reach = 0.5 * f.scenario.limits.v_mps[1] * s_left / cruise
+        reach = 0.5 * f.scenario.limits.v_mps[1] * s_left / self._join_cruise(f)
         if reach >= far:
             return False
         f.deferred[rid] = slot
@@ -387,10 +397,10 @@ class Supervisor:
         if np_ is None:
             self._refuse(f, rid, f"no pose from it within {POSE_WAIT_S:g} s")
             return
-        goal = desired_pose((lp.x_m, lp.y_m, lp.theta_rad), GeoSlot(slot.rho_m, slot.psi_rad, slot.beta_rad))
+        goal = self._slot_pose((lp.x_m, lp.y_m, lp.theta_rad), slot)
         sc = f.scenario
-        speed = plan_from_scenario_leader(sc.leader, self._plan_id).speed
-        cruise = speed.cruise_mps * self.join_speed_factor
+        speed = plan_from_scenario_leader(sc.leader).speed
+        cruise = self._join_cruise(f)
         kappa = 0.5 * min(abs(w) for w in sc.limits.omega_radps) / cruise  # half the turn rate at cruise
         try:
             path = approach_path((np_.x_m, np_.y_m, np_.theta_rad), goal, kappa)
@@ -442,8 +452,7 @@ class Supervisor:
         s_now = 0.0
         if p is not None:
             s_now = arc_length_of(self._leader_path(f), p.x_m, p.y_m)
-        speed = plan.speed
-        slow = msgspec.structs.replace(speed, cruise_mps=speed.cruise_mps * self.join_speed_factor)
+        slow = msgspec.structs.replace(plan.speed, cruise_mps=self._join_cruise(f))
         return msgspec.structs.replace(plan, plan_id=self._plan_id, speed=slow, start_delay_s=0.0, start_at_m=s_now)
 
     def send(self, rid: str, cmd: m.Command, phase: str) -> None:
